@@ -1,0 +1,112 @@
+"""The exact optimum (SPEC section 8) by dynamic programming, and the expected data of any flight.
+
+Works on any ``World``: on the true world it gives the benchmark every method is scored against; on a
+learned world it is the model-aided planner.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .safety import SafetyController
+from .world import ACTIONS, COST_HALF, World
+
+
+@dataclass(frozen=True)
+class Plan:
+    expected_data: float
+    actions: list[int]
+    trajectory: np.ndarray  # (T+1, 2), start included
+
+    def to_json(self) -> dict:
+        return {
+            "optimal_expected_data": float(self.expected_data),
+            "actions": [int(a) for a in self.actions],
+            "trajectory": [[float(x), float(y)] for x, y in self.trajectory],
+        }
+
+
+def value_table(world: World, safety: SafetyController) -> tuple[np.ndarray, np.ndarray]:
+    """V[b, p]: best expected data from p with b half units left; and the argmax action (ties: lowest)."""
+    P, B = world.lattice.n, safety.battery_half
+    nbr = np.maximum(world.lattice.neighbor, 0)
+    V = np.full((B + 1, P), -np.inf)
+    V[0, world.lattice.end_index] = 0.0
+    policy = np.zeros((B + 1, P), dtype=int)
+    for b in range(1, B + 1):
+        q = np.full((P, len(ACTIONS)), -np.inf)
+        for a in range(len(ACTIONS)):
+            nb = b - COST_HALF[a]
+            if nb < 0:
+                continue
+            ok = safety.safe[:, b, a]
+            q[ok, a] = world.step_data[ok, a] + V[nb, nbr[ok, a]]
+        policy[b] = np.argmax(q, axis=1)
+        V[b] = q[np.arange(P), policy[b]]
+    return V, policy
+
+
+def optimal_plan(world: World, safety: SafetyController | None = None) -> Plan:
+    """The maximum expected data over all safe action sequences, with one sequence that attains it."""
+    safety = safety or SafetyController(world.lattice, world.battery_half)
+    V, policy = value_table(world, safety)
+    p, b = world.lattice.start_index, safety.battery_half
+    actions = []
+    while b > 0:
+        a = int(policy[b, p])
+        actions.append(a)
+        p, b = int(world.lattice.neighbor[p, a]), b - int(COST_HALF[a])
+    traj = trajectory_of(world, actions)
+    return Plan(float(V[safety.battery_half, world.lattice.start_index]), actions, traj)
+
+
+@dataclass(frozen=True)
+class Flight:
+    """An action sequence as flown under the safety controller, with its expected data in ``world``."""
+
+    expected_data: float
+    executed: list[int]
+    overridden: list[bool]
+    trajectory: np.ndarray
+
+
+def fly(world: World, actions, safety: SafetyController | None = None) -> Flight:
+    """Apply the safety controller to a chosen action sequence and sum E[C] over its steps.
+
+    The sequence must cover the whole episode (until the battery is empty); extra actions are an error.
+    """
+    safety = safety or SafetyController(world.lattice, world.battery_half)
+    p, b = world.lattice.start_index, safety.battery_half
+    total, executed, over = 0.0, [], []
+    actions = [int(a) for a in actions]
+    for n, a in enumerate(actions):
+        if b == 0:
+            raise ValueError(f"action sequence is longer than the episode ({n} steps)")
+        if not 0 <= a < len(ACTIONS):
+            raise ValueError(f"action {a} at step {n} is not one of 0..{len(ACTIONS) - 1}")
+        a_exec, o = safety.shield(p, b, a)
+        total += float(world.step_data[p, a_exec])
+        executed.append(a_exec)
+        over.append(o)
+        p, b = int(world.lattice.neighbor[p, a_exec]), b - int(COST_HALF[a_exec])
+    if b != 0:
+        raise ValueError(f"action sequence ends with battery {b / 2:g} left; the episode is not over")
+    return Flight(total, executed, over, trajectory_of(world, executed))
+
+
+def expected_data(world: World, actions, safety: SafetyController | None = None) -> float:
+    return fly(world, actions, safety).expected_data
+
+
+def trajectory_of(world: World, actions) -> np.ndarray:
+    """Lattice positions visited by executed actions, the start included (no safety applied here)."""
+    p = world.lattice.start_index
+    out = [p]
+    for a in actions:
+        p = int(world.lattice.neighbor[p, a])
+        if p < 0:
+            raise ValueError("trajectory leaves the lattice")
+        out.append(p)
+    return world.lattice.positions[np.array(out)]

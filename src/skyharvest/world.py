@@ -1,0 +1,201 @@
+"""The world: city + nodes + channel, and everything fixed about it tabulated per lattice step.
+
+A ``World`` answers, for every lattice position p and action a (SPEC section 6), the S sample points of
+the step, their LoS flags and mean gains towards every node, and the step's expected data E[C]. The true
+world holds the true nodes and the true channel; a learned world (``learn.learned_world``) holds anchors,
+estimated positions and a learned channel. The environment and the planner see only this class.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+
+from .channel import Channel, Radio, expected_rate, link_geometry, rate_from_snr_db
+from .city import City
+
+# Actions in SPEC order: 0 hover, 1 right, 2 left, 3 up, 4 down.
+ACTIONS = np.array([[0, 0], [1, 0], [-1, 0], [0, 1], [0, -1]], dtype=int)
+ACTION_NAMES = ("hover", "right", "left", "up", "down")
+HOVER = 0
+COST_HALF = np.array([1, 2, 2, 2, 2], dtype=int)  # battery cost in half units (hover 0.5, move 1)
+
+_TOL = 1e-9
+
+
+@dataclass(frozen=True, eq=False)
+class Lattice:
+    """UAV positions start + step*(i, j) inside the map, with moves, and Manhattan distance to the end."""
+
+    start: tuple[float, float]
+    end: tuple[float, float]
+    step: float
+    size: tuple[float, float]
+
+    @cached_property
+    def _ij_range(self):
+        (sx, sy), (lx, ly), c = self.start, self.size, self.step
+        i0, i1 = -int(np.floor(sx / c + _TOL)), int(np.floor((lx - sx) / c + _TOL))
+        j0, j1 = -int(np.floor(sy / c + _TOL)), int(np.floor((ly - sy) / c + _TOL))
+        return i0, i1, j0, j1
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        i0, i1, j0, j1 = self._ij_range
+        return i1 - i0 + 1, j1 - j0 + 1
+
+    @cached_property
+    def ij(self) -> np.ndarray:
+        """(P, 2) integer offsets from the start; p = (i - i0) * ny + (j - j0)."""
+        i0, i1, j0, j1 = self._ij_range
+        gi, gj = np.meshgrid(np.arange(i0, i1 + 1), np.arange(j0, j1 + 1), indexing="ij")
+        return np.stack([gi.ravel(), gj.ravel()], axis=1)
+
+    @cached_property
+    def positions(self) -> np.ndarray:
+        return np.asarray(self.start) + self.step * self.ij
+
+    @property
+    def n(self) -> int:
+        return len(self.ij)
+
+    def index_ij(self, i, j):
+        """Lattice index of offsets (i, j), -1 where off the lattice."""
+        i0, i1, j0, j1 = self._ij_range
+        i, j = np.asarray(i), np.asarray(j)
+        ok = (i >= i0) & (i <= i1) & (j >= j0) & (j <= j1)
+        return np.where(ok, (i - i0) * (j1 - j0 + 1) + (j - j0), -1)
+
+    def index(self, xy) -> int:
+        k = (np.asarray(xy, dtype=float) - np.asarray(self.start)) / self.step
+        if np.any(np.abs(k - np.round(k)) > 1e-6):
+            raise ValueError(f"{list(xy)} is not on the lattice")
+        p = int(self.index_ij(int(round(k[0])), int(round(k[1]))))
+        if p < 0:
+            raise ValueError(f"{list(xy)} is outside the map")
+        return p
+
+    @cached_property
+    def start_index(self) -> int:
+        return self.index(self.start)
+
+    @cached_property
+    def end_index(self) -> int:
+        return self.index(self.end)
+
+    @cached_property
+    def neighbor(self) -> np.ndarray:
+        """(P, 5) lattice index after each action, -1 where the move leaves the map."""
+        nij = self.ij[:, None, :] + ACTIONS[None, :, :]
+        return self.index_ij(nij[..., 0], nij[..., 1])
+
+    @cached_property
+    def dist_to_end(self) -> np.ndarray:
+        """Moves (|di| + |dj|) from each position to the end."""
+        return np.abs(self.ij - self.ij[self.end_index]).sum(axis=1)
+
+
+class World:
+    """Everything the environment and the planner need, for one set of node positions and one channel."""
+
+    def __init__(
+        self,
+        city: City,
+        lattice: Lattice,
+        altitude: float,
+        samples_per_step: int,
+        battery: float,
+        nodes_xy: np.ndarray,
+        known: np.ndarray,
+        node_height: float,
+        channel: Channel,
+        radio: Radio,
+        los_index=None,
+        name: str = "world",
+    ):
+        from .geometry import LosIndex
+
+        self.city = city
+        self.lattice = lattice
+        self.altitude = float(altitude)
+        self.samples_per_step = int(samples_per_step)
+        self.battery = float(battery)
+        self.battery_half = int(round(2 * battery))
+        self.nodes_xy = np.asarray(nodes_xy, dtype=float).reshape(-1, 2)
+        self.known = np.asarray(known, dtype=bool)
+        self.node_height = float(node_height)
+        self.channel = channel
+        self.radio = radio
+        self.los_index = los_index if los_index is not None else LosIndex(city)
+        self.name = name
+        self._tabulate()
+
+    @classmethod
+    def from_scenario(cls, scenario, nodes_xy=None, channel=None, name: str = "true world") -> "World":
+        """The true world of a scenario, or the same scenario with other node positions or channel."""
+        u = scenario.uav
+        return cls(
+            city=scenario.city,
+            lattice=Lattice(tuple(u.start), tuple(u.end), u.step, scenario.city.size),
+            altitude=u.altitude,
+            samples_per_step=u.samples_per_step,
+            battery=u.battery,
+            nodes_xy=scenario.nodes_xy if nodes_xy is None else nodes_xy,
+            known=scenario.known,
+            node_height=scenario.node_height,
+            channel=scenario.channel if channel is None else channel,
+            radio=scenario.radio,
+            los_index=scenario.los_index,
+            name=name,
+        )
+
+    def with_nodes(self, nodes_xy, channel=None, name: str = "world") -> "World":
+        return World(self.city, self.lattice, self.altitude, self.samples_per_step, self.battery,
+                     nodes_xy, self.known, self.node_height, self.channel if channel is None else channel,
+                     self.radio, self.los_index, name)
+
+    @property
+    def n_nodes(self) -> int:
+        return len(self.nodes_xy)
+
+    @property
+    def nodes_xyz(self) -> np.ndarray:
+        return np.column_stack([self.nodes_xy, np.full(self.n_nodes, self.node_height)])
+
+    def _tabulate(self) -> None:
+        lat, S = self.lattice, self.samples_per_step
+        frac = np.arange(1, S + 1) / S  # sample s of a step sits at v + (s/S) a
+        valid = lat.neighbor >= 0  # (P, 5)
+        # Sample points on a (P, 5, S) grid of lattice offsets, in units of step/S, so shared points match.
+        sub = lat.ij[:, None, None, :] * S + ACTIONS[None, :, None, :] * np.arange(1, S + 1)[None, None, :, None]
+        sub = np.where(valid[..., None, None], sub, lat.ij[:, None, None, :] * S)
+        keys, point_index = np.unique(sub.reshape(-1, 2), axis=0, return_inverse=True)
+        self.point_index = point_index.reshape(valid.shape + (S,))  # (P, 5, S) -> unique point
+        self.points_xy = np.asarray(lat.start) + keys * (lat.step / S)  # (U, 2)
+        self.valid = valid
+        del frac
+        uav = np.column_stack([self.points_xy, np.full(len(self.points_xy), self.altitude)])
+        nodes = self.nodes_xyz
+        self.los = self.los_index.los_matrix(uav, nodes)  # (U, K)
+        d, phi = link_geometry(uav[:, None, :], nodes[None, :, :])
+        self.distance, self.elevation = d, phi
+        self.mean_gain_db = np.asarray(self.channel.mean_gain_db(d, phi, self.los), dtype=float)
+        self.sigma_db = np.broadcast_to(np.asarray(self.channel.sigma_db(self.los), dtype=float), d.shape)
+        self.expected_rate = expected_rate(self.mean_gain_db, self.sigma_db, self.radio)  # (U, K)
+        per_point = self.expected_rate.mean(axis=1)  # (1/K) sum_k
+        step = per_point[self.point_index].mean(axis=2)  # (1/S) sum_s
+        self.step_data = np.where(valid, step, 0.0)  # E[C] per (p, a); 0 off the lattice
+
+    # ---- one real step -------------------------------------------------------------------------
+    def sample_step(self, p: int, a: int, rng: np.random.Generator):
+        """Fly one step for real: measured gains (S, K) in dB with i.i.d. shadowing, and the data C."""
+        idx = self.point_index[p, a]
+        mu = self.mean_gain_db[idx]
+        g = mu + self.sigma_db[idx] * rng.standard_normal(mu.shape)
+        data = float(rate_from_snr_db(self.radio.snr_db(g)).mean())  # (1/S) sum_s (1/K) sum_k
+        return self.points_xy[idx], g, data
+
+    def step_points(self, p: int, a: int) -> np.ndarray:
+        return self.points_xy[self.point_index[p, a]]
