@@ -1,0 +1,8 @@
+"""skyharvest: model-aided deep RL for sample-efficient UAV data harvesting (Esrafilian et al.)."""
+
+import gymnasium as _gym
+
+__version__ = "0.1.0"
+
+if "skyharvest/DataHarvest-v0" not in _gym.registry:
+    _gym.register(id="skyharvest/DataHarvest-v0", entry_point="skyharvest.env:DataHarvestEnv")
