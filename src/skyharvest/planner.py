@@ -72,10 +72,11 @@ class Flight:
     trajectory: np.ndarray
 
 
-def fly(world: World, actions, safety: SafetyController | None = None) -> Flight:
+def fly(world: World, actions, safety: SafetyController | None = None, ignore_extra: bool = False) -> Flight:
     """Apply the safety controller to a chosen action sequence and sum E[C] over its steps.
 
-    The sequence must cover the whole episode (until the battery is empty); extra actions are an error.
+    The sequence must cover the whole episode (until the battery is empty); actions left over after
+    that are an error unless ``ignore_extra``.
     """
     safety = safety or SafetyController(world.lattice, world.battery_half)
     p, b = world.lattice.start_index, safety.battery_half
@@ -83,6 +84,8 @@ def fly(world: World, actions, safety: SafetyController | None = None) -> Flight
     actions = [int(a) for a in actions]
     for n, a in enumerate(actions):
         if b == 0:
+            if ignore_extra:
+                break
             raise ValueError(f"action sequence is longer than the episode ({n} steps)")
         if not 0 <= a < len(ACTIONS):
             raise ValueError(f"action {a} at step {n} is not one of 0..{len(ACTIONS) - 1}")
@@ -96,8 +99,8 @@ def fly(world: World, actions, safety: SafetyController | None = None) -> Flight
     return Flight(total, executed, over, trajectory_of(world, executed))
 
 
-def expected_data(world: World, actions, safety: SafetyController | None = None) -> float:
-    return fly(world, actions, safety).expected_data
+def expected_data(world: World, actions, safety: SafetyController | None = None, ignore_extra: bool = False) -> float:
+    return fly(world, actions, safety, ignore_extra).expected_data
 
 
 def trajectory_of(world: World, actions) -> np.ndarray:

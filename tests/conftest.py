@@ -1,0 +1,39 @@
+import numpy as np
+import pytest
+
+from skyharvest.scenario import load_scenario, scenario_from_dict
+
+
+@pytest.fixture(scope="session")
+def paper():
+    return load_scenario("paper")
+
+
+@pytest.fixture(scope="session")
+def paper_world(paper):
+    return paper.world()
+
+
+def tiny_scenario_dict(battery=4.0, start=(50.0, 50.0), end=(100.0, 50.0), samples=4, seed=1):
+    """A 150 m x 150 m generated city with a 4x4 lattice: small enough to enumerate every flight."""
+    return {
+        "city": {"generator": {"size": [150.0, 150.0], "block": [40.0, 40.0], "street": 20.0, "lots": [1, 1],
+                               "seed": seed}},
+        "uav": {"start": list(start), "end": list(end), "altitude": 60.0, "step": 50.0, "battery": battery,
+                "samples_per_step": samples},
+        "channel": {"tx_power_dbm": 20.0, "noise_dbm": -80.0, "node_height": 0.0,
+                    "los": {"alpha": 2.27, "beta_db": -30.0, "sigma_db": 1.4142135623730951},
+                    "nlos": {"alpha": 3.64, "beta_db": -35.0, "sigma_db": 2.23606797749979}},
+        "nodes": [{"position": [10.0, 10.0], "known": True}, {"position": [140.0, 75.0]},
+                  {"position": [70.0, 130.0]}],
+    }
+
+
+@pytest.fixture(scope="session")
+def tiny():
+    return scenario_from_dict(tiny_scenario_dict(), origin="tiny")
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(12345)

@@ -1,0 +1,68 @@
+"""The command line as a user meets it: JSON output, figures, and one-line errors with exit code 2."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from skyharvest.cli import main
+
+SHARED = Path(__file__).resolve().parents[2] / "shared"
+
+
+def run_cli(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", "skyharvest.cli", *args], capture_output=True, text=True, cwd=cwd)
+
+
+def test_oracle_json(capsys):
+    assert main(["oracle", "paper", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert set(out) == {"optimal_expected_data", "actions", "trajectory"}
+    assert out["optimal_expected_data"] == pytest.approx(130.8009, rel=1e-3)
+    assert len(out["trajectory"]) == len(out["actions"]) + 1
+    assert out["trajectory"][0] == [100.0, 100.0] and out["trajectory"][-1] == [300.0, 400.0]
+
+
+@pytest.mark.skipif(not (SHARED / "scenarios" / "paper.toml").exists(), reason="shared/ not present")
+def test_oracle_on_shared_file_matches_builtin(capsys, tmp_path):
+    assert main(["oracle", str(SHARED / "scenarios" / "paper.toml"), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["optimal_expected_data"] == pytest.approx(130.80092633, rel=1e-9)
+
+
+def test_oracle_plot_is_png_and_not_overwritten(tmp_path, capsys):
+    png = tmp_path / "fig.png"
+    assert main(["oracle", "paper", "--plot", str(png)]) == 0
+    data = png.read_bytes()
+    assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 20_000
+    assert main(["oracle", "paper", "--plot", str(png)]) == 2
+    assert "already exists" in capsys.readouterr().err
+    assert png.read_bytes() == data
+    assert main(["oracle", "paper", "--plot", str(png), "--force"]) == 0
+
+
+@pytest.mark.parametrize("args,needle", [
+    (["oracle", "missing.toml"], "not found"),
+    (["oracle", "paper", "--plot", "x.jpg"], ".png"),
+])
+def test_bad_input_one_line_exit_2(args, needle, tmp_path):
+    r = run_cli(*args, cwd=tmp_path)
+    assert r.returncode == 2
+    assert r.stderr.count("\n") == 1 and needle in r.stderr and "Traceback" not in r.stderr
+    assert r.stdout == ""
+
+
+def test_broken_scenario_file_exit_2(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text((Path(__file__).parents[1] / "src/skyharvest/data/scenarios/paper.toml").read_text()
+                   .replace("battery = 20.0", "battery = 20.3"))
+    r = run_cli("oracle", str(bad))
+    assert r.returncode == 2 and "uav.battery" in r.stderr and r.stderr.count("\n") == 1
+
+
+def test_help_explains_every_option():
+    r = run_cli("oracle", "--help")
+    assert r.returncode == 0
+    for opt in ("--json", "--plot", "--force", "scenario"):
+        assert opt in r.stdout
