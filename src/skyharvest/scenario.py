@@ -19,7 +19,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from .channel import PathLoss, Radio, SegmentedChannel
-from .city import City, builtin_city, generate_city, load_city
+from .city import HEIGHT, X_MAX, X_MIN, Y_MAX, Y_MIN, City, builtin_city, generate_city, load_city
 from .errors import ScenarioError
 
 BUILTIN_SCENARIOS = ("paper",)
@@ -29,14 +29,16 @@ PositivePair = Annotated[list[Annotated[float, Field(gt=0)]], Field(min_length=2
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", strict=True, frozen=True)
+    # allow_inf_nan=False: inf / nan (legal TOML) are refused for every number, so no check downstream
+    # can overflow (round(inf)) or silently pass (nan compares false).
+    model_config = ConfigDict(extra="forbid", strict=True, frozen=True, allow_inf_nan=False)
 
 
 class GeneratorSpec(_Strict):
     """Procedural Manhattan city (SPEC section 3); every number is a parameter."""
 
     size: PositivePair = [600.0, 800.0]
-    seed: int = 0
+    seed: int = Field(0, ge=0)  # numpy's default_rng refuses negative seeds
     block: PositivePair = [80.0, 100.0]
     street: float = Field(20.0, ge=0)
     lots: Annotated[list[Annotated[int, Field(ge=1)]], Field(min_length=2, max_length=2)] = [2, 2]
@@ -48,7 +50,7 @@ class GeneratorSpec(_Strict):
     @classmethod
     def _ordered(cls, v):
         if v[0] > v[1]:
-            raise ValueError("must be [low, high] with low <= high")
+            raise ValueError("must be [low, high] with low <= high")  # _first_error appends (got ...)
         return v
 
 
@@ -70,19 +72,22 @@ class UavSpec(_Strict):
     end: Pair
     altitude: float = Field(gt=0)
     step: float = Field(gt=0)
-    battery: float = Field(gt=0)
+    battery: float  # > 0 and a multiple of 0.5, checked below with one message for both
     samples_per_step: int = Field(ge=1)
 
     @field_validator("battery")
     @classmethod
     def _half_units(cls, v):
-        if abs(v * 2 - round(v * 2)) > 1e-9:
-            raise ValueError(f"must be a positive multiple of 0.5 (got {v})")
+        # math.remainder never overflows (round(2 * v) does for v near the float maximum).
+        if not v > 0 or abs(math.remainder(v, 0.5)) > 1e-9:
+            raise ValueError("must be a positive multiple of 0.5")  # _first_error appends (got ...)
         return v
 
     @model_validator(mode="after")
     def _end_on_lattice(self):
         steps = [(e - s) / self.step for s, e in zip(self.start, self.end)]
+        if not all(math.isfinite(k) for k in steps):
+            raise ValueError(f"step: {self.step:g} is too small for the distance from start to end")
         if any(abs(k - round(k)) > 1e-9 for k in steps):
             raise ValueError(f"end: (end - start)/step must be whole numbers (got {steps[0]:g}, {steps[1]:g})")
         need = sum(abs(round(k)) for k in steps)
@@ -191,21 +196,49 @@ def _format_loc(loc: tuple) -> str:
     return out
 
 
+def _got(value: object, limit: int = 80) -> str:
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
 def _first_error(exc: ValidationError) -> str:
     err = exc.errors()[0]
     loc = _format_loc(tuple(p for p in err["loc"] if not str(p).startswith("function-")))
-    msg = err["msg"].removeprefix("Value error, ")
-    if err["type"] == "extra_forbidden":
+    kind, ctx, value = err["type"], err.get("ctx") or {}, err.get("input")
+    msg = err["msg"]
+    if msg.startswith("Value error, "):
+        msg = msg.removeprefix("Value error, ")
+    elif msg.startswith("Input should be "):
+        msg = "must be " + msg.removeprefix("Input should be ")
+    if kind == "extra_forbidden":
         msg = "unknown key"
-    elif err["type"] == "missing":
+    elif kind == "missing":
         msg = "missing key"
-    elif "input" in err and err["type"] not in ("too_short", "too_long") and not isinstance(err["input"], dict):
-        msg += f" (got {err['input']!r})"
+    elif kind in ("model_type", "model_attributes_type", "dict_type"):
+        msg = f"must be a table (got {_got(value)})"
+    elif kind in ("too_short", "too_long"):
+        n = len(value) if hasattr(value, "__len__") else ctx.get("actual_length")
+        if kind == "too_short":
+            want = ctx.get("min_length")
+            msg = f"must have at least {want} item{'s' if want != 1 else ''} (got {n})"
+        else:
+            msg = f"must have at most {ctx.get('max_length')} items (got {n})"
+    elif kind.endswith("_type") and isinstance(value, dict):
+        msg += " (got a table)"
+    elif "input" in err and not isinstance(value, dict):
+        # A list of tables (the nodes) would only repeat the file; anything else is short and useful.
+        if not (isinstance(value, list) and any(isinstance(v, dict) for v in value)):
+            msg += f" (got {_got(value)})"
     # Model-level checks name their own key inside the message ("end: ...", "battery: ...").
     if ":" in msg.split(" ")[0]:
         key, _, msg = msg.partition(": ")
         loc = f"{loc}.{key}" if loc else key
     return f"{loc}: {msg}" if loc else msg
+
+
+def _one_line(text: str) -> str:
+    """Messages quote parser and OS errors; keep the promise of a single line whatever they hold."""
+    return " ".join(text.split())
 
 
 def resolve_scenario_path(name_or_path: str | Path) -> Path | None:
@@ -228,7 +261,7 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         builtin = f" (builtin scenarios: {', '.join(BUILTIN_SCENARIOS)})"
         raise ScenarioError(f"{path}: scenario file not found{builtin}") from None
     except (OSError, UnicodeDecodeError) as exc:
-        raise ScenarioError(f"{path}: cannot read scenario ({exc})") from None
+        raise ScenarioError(f"{path}: cannot read scenario ({_one_line(str(exc))})") from None
     return scenario_from_text(text, origin=str(path), base=path.resolve().parent)
 
 
@@ -236,7 +269,7 @@ def scenario_from_text(text: str, origin: str = "scenario", base: Path | None = 
     try:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"{origin}: not valid TOML ({exc})") from None
+        raise ScenarioError(f"{origin}: not valid TOML ({_one_line(str(exc))})") from None
     return scenario_from_dict(raw, origin=origin, base=base)
 
 
@@ -244,7 +277,7 @@ def scenario_from_dict(raw: dict, origin: str = "scenario", base: Path | None = 
     try:
         spec = ScenarioSpec.model_validate(raw)
     except ValidationError as exc:
-        raise ScenarioError(f"{origin}: {_first_error(exc)}") from None
+        raise ScenarioError(f"{origin}: {_one_line(_first_error(exc))}") from None
     city = _load_city(spec.city, origin, base)
     _check_against_city(spec, city, origin)
     return Scenario(spec, city, origin)
@@ -260,7 +293,12 @@ def _load_city(c: CitySpec, origin: str, base: Path | None) -> City:
                 if base is None:
                     raise ScenarioError("city.file: a relative path needs a scenario file to resolve against")
                 path = base / path
-            return load_city(path)
+            try:
+                return load_city(path)
+            except ScenarioError as exc:
+                # city.py says "city file <path>: <reason>"; name the scenario key instead.
+                text = str(exc).removeprefix("city file ")
+                raise ScenarioError(f"city.file: {_one_line(text)}") from None
         g = c.generator
         return generate_city(
             size=tuple(g.size), seed=g.seed, block=tuple(g.block), street=g.street, lots=tuple(g.lots),
@@ -268,6 +306,8 @@ def _load_city(c: CitySpec, origin: str, base: Path | None) -> City:
         )
     except ScenarioError as exc:
         raise ScenarioError(f"{origin}: {exc}") from None
+    except (ValueError, MemoryError) as exc:  # a generator setting numpy cannot honour
+        raise ScenarioError(f"{origin}: city.generator: cannot generate the city ({_one_line(str(exc))})") from None
 
 
 def _check_against_city(spec: ScenarioSpec, city: City, origin: str) -> None:
@@ -291,5 +331,24 @@ def _check_against_city(spec: ScenarioSpec, city: City, origin: str) -> None:
             fail(f"nodes[{i}].position: {n.position} is outside the map [0, {lx:g}] x [0, {ly:g}]")
         if bool(city.inside_building(xy, h)[0]):
             fail(f"nodes[{i}].position: {n.position} is inside a building")
+        if _inside_union(city, xy, h):
+            fail(f"nodes[{i}].position: {n.position} is inside a building (on a wall between touching buildings)")
     if not math.isfinite(u.battery):
         fail("uav.battery: must be finite")
+
+
+def _inside_union(city: City, xy: np.ndarray, z: float) -> bool:
+    """Whether (x, y) at height z is interior to the union of the footprints (SPEC 3: the city is the union).
+
+    ``City.inside_building`` tests each box's interior alone, so a point on a wall two touching boxes share
+    (the generator's lots touch exactly) passes it although it is inside the solid. Such a point is interior
+    to the union iff each of its four open quadrants starts inside some closed box containing the point.
+    """
+    x, y = float(xy[0]), float(xy[1])
+    b = city.boxes
+    near = b[(b[:, X_MIN] <= x) & (x <= b[:, X_MAX]) & (b[:, Y_MIN] <= y) & (y <= b[:, Y_MAX]) & (z < b[:, HEIGHT])]
+    if not len(near):
+        return False
+    east, west = near[:, X_MAX] > x, near[:, X_MIN] < x
+    north, south = near[:, Y_MAX] > y, near[:, Y_MIN] < y
+    return all(q.any() for q in (east & north, west & north, east & south, west & south))
