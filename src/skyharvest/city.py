@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -83,19 +84,33 @@ def city_from_dict(data: object, origin: str = "city") -> City:
     rows = []
     for i, b in enumerate(data["buildings"]):
         where = f"{origin}: buildings[{i}]"
-        if not isinstance(b, dict) or set(b) != set(keys):
-            raise ScenarioError(f"{where}: must have exactly the keys {', '.join(keys)}")
-        if not all(_is_number(b[k]) for k in keys):
-            raise ScenarioError(f"{where}: every value must be a number")
-        if not (b["x_min"] < b["x_max"] and b["y_min"] < b["y_max"] and b["height"] > 0):
-            raise ScenarioError(f"{where}: needs x_min < x_max, y_min < y_max and height > 0")
+        if not isinstance(b, dict):
+            raise ScenarioError(f"{where}: must be an object with the keys {', '.join(keys)}")
+        for k in b:
+            if k not in keys:
+                raise ScenarioError(f"{where}: unknown key {k!r}")
+        for k in keys:
+            if k not in b:
+                raise ScenarioError(f"{where}: missing key {k!r}")
+            if not _is_number(b[k]):
+                raise ScenarioError(f"{where}.{k}: must be a finite number (got {b[k]!r:.40})")
+        for lo, hi in (("x_min", "x_max"), ("y_min", "y_max")):
+            if not b[lo] < b[hi]:
+                raise ScenarioError(f"{where}.{hi}: must be greater than {lo} (got {b[lo]:g} and {b[hi]:g})")
+        if not b["height"] > 0:
+            raise ScenarioError(f"{where}.height: must be > 0 (got {b['height']:g})")
         rows.append([float(b[k]) for k in keys])
     meta = {k: data[k] for k in ("description", "source") if k in data}
     return City(data["name"], (float(size[0]), float(size[1])), np.array(rows).reshape(-1, 5), meta)
 
 
 def _is_number(v: object) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v)
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        return False
+    try:
+        return math.isfinite(v)
+    except OverflowError:  # a JSON integer too large for a float
+        return False
 
 
 def load_city(path: str | Path) -> City:
@@ -104,7 +119,7 @@ def load_city(path: str | Path) -> City:
         data = json.loads(path.read_text())
     except FileNotFoundError:
         raise ScenarioError(f"city file {path}: not found") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+    except (OSError, ValueError, RecursionError) as exc:  # ValueError: bad UTF-8, bad JSON, huge integers
         raise ScenarioError(f"city file {path}: not readable JSON ({exc})") from None
     return city_from_dict(data, origin=f"city file {path}")
 

@@ -27,15 +27,17 @@ def _as_segments(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def los_reference(boxes: np.ndarray, a: np.ndarray, b: np.ndarray, chunk: int = 2048) -> np.ndarray:
     """LoS flags of segments a[i] -> b[i] by the slab test against every box (vectorised, no index)."""
     a, b = _as_segments(a, b)
+    shape = a.shape[:-1]
+    a, b = a.reshape(-1, 3), b.reshape(-1, 3)
     out = np.ones(len(a), dtype=bool)
     if len(boxes) == 0:
-        return out
+        return out.reshape(shape)
     lo = np.stack([boxes[:, 0], boxes[:, 1], np.zeros(len(boxes))], axis=1)  # (B, 3)
     hi = np.stack([boxes[:, 2], boxes[:, 3], boxes[:, 4]], axis=1)
     for s in range(0, len(a), chunk):
         o = a[s : s + chunk, None, :]  # (n, 1, 3)
         d = b[s : s + chunk, None, :] - o
-        with np.errstate(divide="ignore", invalid="ignore"):
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
             ta = (lo[None] - o) / d
             tb = (hi[None] - o) / d
         flat = d == 0
@@ -45,7 +47,7 @@ def los_reference(boxes: np.ndarray, a: np.ndarray, b: np.ndarray, chunk: int = 
         enter = np.maximum(t_lo.max(axis=2), 0.0)
         leave = np.minimum(t_hi.min(axis=2), 1.0)
         out[s : s + chunk] = ~(enter < leave).any(axis=1)
-    return out
+    return out.reshape(shape)
 
 
 @njit(cache=True, inline="always")
@@ -71,7 +73,7 @@ def _hits_box(ax, ay, az, dx, dy, dz, x0, y0, x1, y1, h):
 
 
 @njit(cache=True)
-def _segment_blocked(ax, ay, az, bx, by, bz, boxes, cell_start, cell_items, cell_maxh, cs, ncx, ncy, hmax):
+def _segment_blocked(ax, ay, az, bx, by, bz, boxes, cell_start, cell_items, cell_maxh, cs, ox, oy, ncx, ncy, hmax):
     dx = bx - ax
     dy = by - ay
     dz = bz - az
@@ -91,16 +93,16 @@ def _segment_blocked(ax, ay, az, bx, by, bz, boxes, cell_start, cell_items, cell
             return False
     px = ax + t0 * dx
     py = ay + t0 * dy
-    ix = min(max(int(np.floor(px / cs)), 0), ncx - 1)
-    iy = min(max(int(np.floor(py / cs)), 0), ncy - 1)
+    ix = min(max(int(np.floor((px - ox) / cs)), 0), ncx - 1)
+    iy = min(max(int(np.floor((py - oy) / cs)), 0), ncy - 1)
     inf = np.inf
     if dx > 0.0:
         sx = 1
-        tmx = ((ix + 1) * cs - ax) / dx
+        tmx = ((ix + 1) * cs + ox - ax) / dx
         tdx = cs / dx
     elif dx < 0.0:
         sx = -1
-        tmx = (ix * cs - ax) / dx
+        tmx = (ix * cs + ox - ax) / dx
         tdx = -cs / dx
     else:
         sx = 0
@@ -108,11 +110,11 @@ def _segment_blocked(ax, ay, az, bx, by, bz, boxes, cell_start, cell_items, cell
         tdx = inf
     if dy > 0.0:
         sy = 1
-        tmy = ((iy + 1) * cs - ay) / dy
+        tmy = ((iy + 1) * cs + oy - ay) / dy
         tdy = cs / dy
     elif dy < 0.0:
         sy = -1
-        tmy = (iy * cs - ay) / dy
+        tmy = (iy * cs + oy - ay) / dy
         tdy = -cs / dy
     else:
         sy = 0
@@ -144,13 +146,13 @@ def _segment_blocked(ax, ay, az, bx, by, bz, boxes, cell_start, cell_items, cell
 
 
 @njit(cache=True, parallel=True)
-def _los_kernel(a, b, boxes, cell_start, cell_items, cell_maxh, cs, ncx, ncy, hmax):
+def _los_kernel(a, b, boxes, cell_start, cell_items, cell_maxh, cs, ox, oy, ncx, ncy, hmax):
     n = a.shape[0]
     out = np.empty(n, dtype=np.bool_)
     for i in prange(n):
         out[i] = not _segment_blocked(
             a[i, 0], a[i, 1], a[i, 2], b[i, 0], b[i, 1], b[i, 2],
-            boxes, cell_start, cell_items, cell_maxh, cs, ncx, ncy, hmax,
+            boxes, cell_start, cell_items, cell_maxh, cs, ox, oy, ncx, ncy, hmax,
         )
     return out
 
@@ -167,14 +169,21 @@ class LosIndex:
             # About two boxes per cell on average, never finer than 5 m.
             cell = max(5.0, float(np.sqrt(lx * ly / max(len(boxes), 1) / 2.0)))
         self.cell = float(cell)
-        self.ncx = max(1, int(np.ceil(lx / cell)))
-        self.ncy = max(1, int(np.ceil(ly / cell)))
+        # The grid spans the map and every box: boxes may reach past the map's edges, and a segment that
+        # leaves the grid is taken as clear, so the grid must hold all of them.
+        ox = min(0.0, float(boxes[:, 0].min())) if len(boxes) else 0.0
+        oy = min(0.0, float(boxes[:, 1].min())) if len(boxes) else 0.0
+        ex = max(float(lx), float(boxes[:, 2].max())) if len(boxes) else float(lx)
+        ey = max(float(ly), float(boxes[:, 3].max())) if len(boxes) else float(ly)
+        self.origin = (ox, oy)
+        self.ncx = max(1, int(np.ceil((ex - ox) / cell)))
+        self.ncy = max(1, int(np.ceil((ey - oy) / cell)))
         self.hmax = float(boxes[:, 4].max()) if len(boxes) else 0.0
         pad = 1e-6  # register boxes touching a cell edge in both cells
-        ix0 = np.clip(np.floor((boxes[:, 0] - pad) / cell).astype(int), 0, self.ncx - 1)
-        ix1 = np.clip(np.floor((boxes[:, 2] + pad) / cell).astype(int), 0, self.ncx - 1)
-        iy0 = np.clip(np.floor((boxes[:, 1] - pad) / cell).astype(int), 0, self.ncy - 1)
-        iy1 = np.clip(np.floor((boxes[:, 3] + pad) / cell).astype(int), 0, self.ncy - 1)
+        ix0 = np.clip(np.floor((boxes[:, 0] - pad - ox) / cell).astype(int), 0, self.ncx - 1)
+        ix1 = np.clip(np.floor((boxes[:, 2] + pad - ox) / cell).astype(int), 0, self.ncx - 1)
+        iy0 = np.clip(np.floor((boxes[:, 1] - pad - oy) / cell).astype(int), 0, self.ncy - 1)
+        iy1 = np.clip(np.floor((boxes[:, 3] + pad - oy) / cell).astype(int), 0, self.ncy - 1)
         cells, items = [], []
         for j in range(len(boxes)):
             gx, gy = np.meshgrid(np.arange(ix0[j], ix1[j] + 1), np.arange(iy0[j], iy1[j] + 1))
@@ -200,7 +209,7 @@ class LosIndex:
         if len(self.boxes) == 0 or len(a2) == 0:
             return np.ones(shape, dtype=bool)
         out = _los_kernel(a2, b2, self.boxes, self.cell_start, self.cell_items, self.cell_maxh,
-                          self.cell, self.ncx, self.ncy, self.hmax)
+                          self.cell, *self.origin, self.ncx, self.ncy, self.hmax)
         return out.reshape(shape)
 
     def los_matrix(self, uav: np.ndarray, nodes: np.ndarray) -> np.ndarray:
