@@ -171,35 +171,13 @@ def _env_steps_per_s(env, n_steps: int, seed: int = 0) -> float:
     return n_steps / (time.perf_counter() - t)
 
 
-def _import_env(wait_s: float):
-    """skyharvest.env, polling for up to ``wait_s`` seconds if it is still being written."""
-    deadline = time.monotonic() + wait_s
-    while True:
-        try:
-            import skyharvest.env as env_mod
-
-            return env_mod
-        except ImportError:
-            if time.monotonic() >= deadline:
-                return None
-            time.sleep(10)
-
-
-def bench_env(report: Report, world, n_steps: int, repeats: int, wait_s: float) -> None:
-    env_mod = _import_env(wait_s)
-    if env_mod is None:
-        report.add("env step throughput (skyharvest.env missing)", float("nan"), "steps/s",
-                   target=">= 20,000 steps/s", ok=False)
-        return
+def bench_env(report: Report, world, n_steps: int, repeats: int) -> None:
     import gymnasium as gym
 
+    from skyharvest.env import DataHarvestEnv
+
     for reward in ("sampled", "expected"):
-        try:
-            env = env_mod.DataHarvestEnv(world, reward=reward)
-        except TypeError:  # an env without the reward option
-            if reward != "sampled":
-                continue
-            env = env_mod.DataHarvestEnv(world)
+        env = DataHarvestEnv(world, reward=reward)
         _env_steps_per_s(env, 2000)  # warm up
         rate = max(_env_steps_per_s(env, n_steps, seed=r) for r in range(repeats))
         report.add(f"env steps/s, raw DataHarvestEnv (reward={reward})", rate, "steps/s",
@@ -285,8 +263,6 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=DEFAULT_OUT, help="results JSON (replaced atomically)")
     ap.add_argument("--quick", action="store_true", help="fewer repeats and smaller sizes (a smoke run)")
-    ap.add_argument("--env-wait", type=float, default=300.0,
-                    help="seconds to wait for skyharvest.env to appear if it is missing")
     args = ap.parse_args(argv)
 
     import numba
@@ -305,7 +281,7 @@ def main(argv=None) -> int:
     print("DP optimum")
     bench_dp(report, world, repeats)
     print("environment")
-    bench_env(report, world, 20_000 if args.quick else 100_000, 2 if args.quick else 3, args.env_wait)
+    bench_env(report, world, 20_000 if args.quick else 100_000, 2 if args.quick else 3)
     print("line of sight")
     bench_los(report, 500_000 if args.quick else 2_000_000, repeats)
     print("scaling")

@@ -66,3 +66,17 @@ def test_help_explains_every_option():
     assert r.returncode == 0
     for opt in ("--json", "--plot", "--force", "scenario"):
         assert opt in r.stdout
+
+
+def test_city_generate_writes_a_loadable_city(tmp_path, capsys):
+    from skyharvest.city import generate_city, load_city
+
+    out = tmp_path / "c.json"
+    assert main(["city", str(out), "--seed", "4", "--size", "300", "400"]) == 0
+    city = load_city(out)
+    ref = generate_city(size=(300.0, 400.0), seed=4)
+    assert city.size == (300.0, 400.0) and (city.boxes == ref.boxes).all()
+    assert main(["city", str(out), "--seed", "5"]) == 2  # never silently overwritten
+    assert (load_city(out).boxes == ref.boxes).all()
+    assert main(["city", str(tmp_path / "d.json"), "--height-range", "40", "5"]) == 2
+    assert "--height-range" in capsys.readouterr().err

@@ -70,6 +70,51 @@ def _run_oracle(args) -> int:
     return 0
 
 
+# ---- city -----------------------------------------------------------------------------------------
+def _add_city(sub) -> None:
+    p = sub.add_parser(
+        "city",
+        help="generate a Manhattan-grid city and save it as a city file",
+        description="Generate a procedural city (SPEC section 3: blocks separated by streets, split into lots, "
+        "Rayleigh heights truncated to a range) and write it as a JSON city file usable in a scenario.",
+    )
+    p.add_argument("out", metavar="FILE.json", help="city file to write (refused if it exists, unless --force)")
+    p.add_argument("--size", type=float, nargs=2, default=[600.0, 800.0], metavar=("LX", "LY"), help="map size [m]")
+    p.add_argument("--seed", type=int, default=0, help="random seed of the lots and heights")
+    p.add_argument("--block", type=float, nargs=2, default=[80.0, 100.0], metavar=("BX", "BY"),
+                   help="block size [m]")
+    p.add_argument("--street", type=float, default=20.0, help="street width [m]")
+    p.add_argument("--lots", type=int, nargs=2, default=[2, 2], metavar=("NX", "NY"), help="lots per block")
+    p.add_argument("--height-scale", type=float, default=15.0, help="Rayleigh scale of building heights [m]")
+    p.add_argument("--height-range", type=float, nargs=2, default=[5.0, 40.0], metavar=("LO", "HI"),
+                   help="heights are truncated to this range [m]")
+    p.add_argument("--fill", type=float, default=1.0, help="probability that a lot holds a building")
+    p.add_argument("--name", help="city name (default: derived from size and seed)")
+    p.add_argument("--force", action="store_true", help="overwrite an existing file")
+    p.set_defaults(run=_run_city)
+
+
+def _run_city(args) -> int:
+    from pydantic import ValidationError
+
+    from .city import generate_city, save_city
+    from .errors import ScenarioError
+    from .scenario import GeneratorSpec, _first_error
+
+    try:
+        g = GeneratorSpec(size=args.size, seed=args.seed, block=args.block, street=args.street, lots=args.lots,
+                          height_scale=args.height_scale, height_range=args.height_range, fill=args.fill)
+    except ValidationError as exc:
+        raise ScenarioError(f"city: --{_first_error(exc).replace('_', '-')}") from None
+    city = generate_city(size=tuple(g.size), seed=g.seed, block=tuple(g.block), street=g.street,
+                         lots=tuple(g.lots), height_scale=g.height_scale, height_range=tuple(g.height_range),
+                         fill=g.fill, name=args.name)
+    save_city(city, args.out, overwrite=args.force)
+    print(f"wrote {args.out}: {len(city.boxes)} buildings, {city.size[0]:g} x {city.size[1]:g} m, "
+          f"heights {city.boxes[:, 4].min():.1f}-{city.max_height:.1f} m")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="skyharvest",
@@ -77,6 +122,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     _add_oracle(sub)
+    _add_city(sub)
     return parser
 
 
