@@ -1,0 +1,83 @@
+"""Deep Q-learning (paper section III, eq. 14): online and target networks, Adam, TD targets.
+
+Readable top to bottom: ``act`` picks actions, ``td_target`` and ``update`` are one gradient step,
+``sync_target`` copies the online net. Buffers and the training loops live elsewhere.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from .config import DQNConfig
+from .networks import QNetwork
+
+
+class DQNAgent:
+    def __init__(self, obs_dim: int, cfg: DQNConfig, seed: int, n_actions: int = 5):
+        self.cfg = cfg
+        self.n_actions = n_actions
+        torch.manual_seed(seed)
+        self.q = QNetwork(obs_dim, n_actions, cfg.hidden)
+        self.q_target = QNetwork(obs_dim, n_actions, cfg.hidden)
+        self.q_target.load_state_dict(self.q.state_dict())
+        self.optimizer = torch.optim.Adam(self.q.parameters(), lr=cfg.lr)
+        self.rng = np.random.default_rng(seed)  # exploration and replay sampling
+        self.gradient_steps = 0
+
+    @torch.no_grad()
+    def q_values(self, obs: np.ndarray) -> np.ndarray:
+        return self.q(torch.as_tensor(np.asarray(obs, np.float32))).numpy()
+
+    def greedy(self, obs: np.ndarray) -> np.ndarray:
+        """argmax_a Q(s, a); ties go to the lowest action index."""
+        return self.q_values(obs).argmax(axis=-1)
+
+    def act(self, obs: np.ndarray, eps: float) -> np.ndarray:
+        """Epsilon-greedy over all five actions (the safety controller validates them afterwards)."""
+        obs = np.atleast_2d(obs)
+        a = self.greedy(obs)
+        explore = self.rng.random(len(a)) < eps
+        a[explore] = self.rng.integers(0, self.n_actions, int(explore.sum()))
+        return a
+
+    def td_target(self, reward, next_obs, terminal) -> torch.Tensor:
+        """y = r if terminal, else r + gamma max_a Q_target(s', a) (or the double-DQN choice)."""
+        with torch.no_grad():
+            q_next = self.q_target(next_obs)
+            if self.cfg.double_dqn:
+                best = self.q(next_obs).argmax(dim=1, keepdim=True)
+                boot = q_next.gather(1, best).squeeze(1)
+            else:
+                boot = q_next.max(dim=1).values
+            return reward + self.cfg.gamma * (1.0 - terminal) * boot
+
+    def update(self, batch) -> float:
+        """One Adam step on the mean squared TD error of a batch (obs, action, reward, next_obs, terminal)."""
+        obs, action, reward, next_obs, terminal = (torch.as_tensor(x) for x in batch)
+        y = self.td_target(reward, next_obs, terminal)
+        q = self.q(obs).gather(1, action.view(-1, 1)).squeeze(1)
+        loss = F.mse_loss(q, y)
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        if self.cfg.grad_clip:
+            torch.nn.utils.clip_grad_norm_(self.q.parameters(), self.cfg.grad_clip)
+        self.optimizer.step()
+        self.gradient_steps += 1
+        return float(loss.detach())
+
+    def sync_target(self) -> None:
+        self.q_target.load_state_dict(self.q.state_dict())
+
+    def state_dict(self) -> dict:
+        return {"q": self.q.state_dict(), "q_target": self.q_target.state_dict(),
+                "optimizer": self.optimizer.state_dict(), "rng": self.rng.bit_generator.state,
+                "gradient_steps": self.gradient_steps}
+
+    def load_state_dict(self, d: dict) -> None:
+        self.q.load_state_dict(d["q"])
+        self.q_target.load_state_dict(d["q_target"])
+        self.optimizer.load_state_dict(d["optimizer"])
+        self.rng.bit_generator.state = d["rng"]
+        self.gradient_steps = int(d["gradient_steps"])

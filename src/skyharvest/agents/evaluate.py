@@ -1,0 +1,50 @@
+"""Scoring (SPEC section 8): the trajectory a greedy policy flies, by expected data in the true world."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..planner import fly
+from ..safety import SafetyController
+from ..vector_env import obs_of
+from ..world import COST_HALF, World
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    score: float
+    expected_data: float
+    actions: list[int]  # as executed, after the safety controller
+
+
+def greedy_rollout(policy, world: World, safety: SafetyController, observe=None) -> list[int]:
+    """Actions chosen by a deterministic policy(obs) -> action from the start until the battery is empty."""
+    lx, ly = world.city.size
+    pos = world.lattice.positions
+    obs_xy = np.column_stack([pos[:, 0] / lx, pos[:, 1] / ly]).astype(np.float32)
+    p, b, chosen = world.lattice.start_index, world.battery_half, []
+    while b > 0:
+        o = obs_of(obs_xy, p, b, world.battery_half) if observe is None else observe(p, b)
+        a = int(policy(o[None])[0])
+        chosen.append(a)
+        a_exec, _ = safety.shield(p, b, a)
+        p, b = int(world.lattice.neighbor[p, a_exec]), b - int(COST_HALF[a_exec])
+    return chosen
+
+
+def evaluate_actions(true_world: World, safety: SafetyController, chosen, optimum: float) -> Evaluation:
+    f = fly(true_world, chosen, safety)
+    return Evaluation(f.expected_data / optimum, f.expected_data, f.executed)
+
+
+def real_episodes_to(curve_scores, threshold: float = 0.95) -> int | None:
+    """Smallest e (1-based) with score >= threshold at e and at every later evaluation."""
+    e_star = None
+    for e in range(len(curve_scores), 0, -1):
+        if curve_scores[e - 1] >= threshold:
+            e_star = e
+        else:
+            break
+    return e_star

@@ -1,0 +1,55 @@
+"""Simulated experience (Algorithm 1, phase 3): epsilon-greedy episodes in a world, training as they go."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..vector_env import VectorHarvest
+from .buffers import ReplayBuffer, sample_union
+from .dqn import DQNAgent
+from .schedules import epsilon
+
+
+def update_from(agent: DQNAgent, buffers: list[ReplayBuffer], encode) -> float:
+    """One gradient step on M transitions drawn uniformly from the union of the buffers.
+
+    Buffers hold the environment's raw observations; they are encoded here, at sampling time, so a
+    checkpointed buffer stays small whatever the encoder.
+    """
+    obs, action, reward, next_obs, terminal = sample_union(buffers, agent.cfg.batch_size, agent.rng)
+    return agent.update((encode(obs), action, reward, encode(next_obs), terminal))
+
+
+def train_in_world(agent: DQNAgent, vec: VectorHarvest, episodes: int, sim_buffer: ReplayBuffer,
+                   extra_buffers: list[ReplayBuffer], t0: int, encode) -> int:
+    """Run ``episodes`` simulated episodes, ``vec.n`` at a time, training after every joint step.
+
+    Each gradient step samples M transitions uniformly from the simulated buffer and the extra (real)
+    buffers together. ``t`` counts episodes as in Algorithm 1: epsilon decays with it, and the target net
+    is synced whenever it reaches a multiple of N_target. Returns the new t.
+    """
+    cfg = agent.cfg
+    t = t0
+    done_episodes = 0
+    buffers = [sim_buffer, *extra_buffers]
+    while done_episodes < episodes:
+        n = min(vec.n, episodes - done_episodes)
+        obs = vec.reset()
+        active = np.arange(vec.n) < n
+        eps = epsilon(t, cfg.eps_start, cfg.eps_final, cfg.kappa)
+        while active.any():
+            a = agent.act(encode(obs), eps)
+            next_obs, r, term, _, _ = vec.step(a, active)
+            idx = np.flatnonzero(active)
+            sim_buffer.add(obs[idx], a[idx], r[idx], next_obs[idx], term[idx])
+            if sum(len(b) for b in buffers) >= cfg.learning_starts:
+                for _ in range(cfg.updates_per_step):
+                    update_from(agent, buffers, encode)
+            for _ in range(int((active & term).sum())):
+                t += 1
+                if t % cfg.target_sync == 0:
+                    agent.sync_target()
+            active &= ~term
+            obs = next_obs
+        done_episodes += n
+    return t

@@ -1,0 +1,235 @@
+"""Figures and tables from a sweep directory: the paper's Fig. 1 and Fig. 2, localization, a table.
+
+Everything is read from ``runs/*.json`` (one file per finished run), so a report can be made while a
+sweep is still running, and the same files load straight into pandas (``load_runs``, ``curves_frame``).
+Outputs go to ``DIR/report/`` (or ``--report-dir``), each written atomically.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from .._io import atomic_write_text
+from ..errors import SkyharvestError
+
+METHOD_LABELS = {
+    "model-aided": "model-aided DQN (Alg. 1)",
+    "model-aided-dp": "model-aided planning (DP on learned world)",
+    "dqn": "standard DQN",
+    "map-dqn": "map-based DQN (perfect knowledge)",
+}
+METHOD_COLORS = {"model-aided": "tab:red", "model-aided-dp": "tab:purple", "dqn": "tab:blue", "map-dqn": "tab:green"}
+METHOD_ORDER = ["model-aided", "model-aided-dp", "map-dqn", "dqn"]
+
+
+def load_runs(sweep_dir: str | Path) -> list[dict]:
+    runs_dir = Path(sweep_dir) / "runs"
+    if not runs_dir.is_dir():
+        raise SkyharvestError(f"{sweep_dir}: not a sweep directory (no runs/ folder)")
+    out = []
+    for p in sorted(runs_dir.glob("*.json")):
+        if p.name.endswith(".error.json"):
+            continue
+        try:
+            d = json.loads(p.read_text())
+        except (OSError, json.JSONDecodeError) as exc:
+            raise SkyharvestError(f"{p}: unreadable run summary ({exc})") from None
+        if d.get("status") == "ok":
+            out.append(d)
+    return out
+
+
+def load_errors(sweep_dir: str | Path) -> list[dict]:
+    return [json.loads(p.read_text()) for p in sorted((Path(sweep_dir) / "runs").glob("*.error.json"))]
+
+
+def curves_frame(runs: list[dict]):
+    """One row per (run, real episode): scenario, method, seed, real_episodes, score, expected_data, ..."""
+    import pandas as pd
+
+    rows = []
+    for r in runs:
+        for c in r["curve"]:
+            err = c.get("localization_error_m")
+            rows.append({"scenario": r["scenario_arg"], "method": r["method"], "seed": r["seed"],
+                         "real_episodes": c["real_episodes"], "score": c["score"],
+                         "expected_data": c["expected_data"], "optimum": r["optimum"],
+                         "localization_error_median_m": float(np.median(err)) if err else np.nan,
+                         "localization_error_max_m": float(np.max(err)) if err else np.nan})
+    return pd.DataFrame(rows)
+
+
+def summary_frame(runs: list[dict]):
+    """One row per (scenario, method): runs, real episodes to 95 % and final scores (medians, IQR)."""
+    import pandas as pd
+
+    rows = []
+    key = lambda r: (r["scenario_arg"], METHOD_ORDER.index(r["method"]) if r["method"] in METHOD_ORDER else 99)  # noqa: E731
+    groups: dict[tuple, list[dict]] = {}
+    for r in sorted(runs, key=key):
+        groups.setdefault((r["scenario_arg"], r["method"]), []).append(r)
+    for (scenario, method), rs in groups.items():
+        to95 = np.array([np.nan if r["real_episodes_to_95"] is None else r["real_episodes_to_95"] for r in rs])
+        final = np.array([r["curve"][-1]["score"] for r in rs])
+        reached = np.isfinite(to95)
+        q = lambda a, p: float(np.nanpercentile(a, p)) if np.isfinite(a).any() else np.nan  # noqa: E731
+        loc = [np.median(r["localization_error_m"]) for r in rs if r.get("localization_error_m")]
+        rows.append({
+            "scenario": scenario, "method": method, "runs": len(rs),
+            "real_episodes": int(max(len(r["curve"]) for r in rs)),
+            "reached_95": int(reached.sum()),
+            # Runs that never reach 95 % count as "more than E": the median is over all runs.
+            "to95_median": _median_censored(to95, max(len(r["curve"]) for r in rs)),
+            "to95_q25": q(to95, 25), "to95_q75": q(to95, 75),
+            "final_score_median": float(np.median(final)), "final_score_q25": float(np.percentile(final, 25)),
+            "final_score_q75": float(np.percentile(final, 75)), "final_score_min": float(final.min()),
+            "final_localization_error_median_m": float(np.median(loc)) if loc else np.nan,
+            "seconds_median": float(np.median([r["seconds"] for r in rs])),
+        })
+    return pd.DataFrame(rows)
+
+
+def _median_censored(to95: np.ndarray, horizon: int) -> float:
+    """Median with never-reached runs placed beyond the horizon; inf if most never reached 95 %."""
+    vals = np.where(np.isfinite(to95), to95, np.inf)
+    med = float(np.median(vals)) if len(vals) else np.nan
+    return med
+
+
+def markdown_table(summary) -> str:
+    def fmt(x, digits=0):
+        if x is None or (isinstance(x, float) and np.isnan(x)):
+            return "—"
+        if np.isinf(x):
+            return "not reached"
+        return f"{x:.{digits}f}"
+
+    lines = ["| scenario | method | runs | real episodes to 95 % (median [IQR]) | reached | "
+             "final score (median [IQR]) | final loc. error (m) | time/run (s) |",
+             "|---|---|---:|---:|---:|---:|---:|---:|"]
+    for r in summary.to_dict("records"):
+        iqr = f" [{fmt(r['to95_q25'])}–{fmt(r['to95_q75'])}]" if np.isfinite(r["to95_q25"]) else ""
+        lines.append(
+            f"| {r['scenario']} | {METHOD_LABELS.get(r['method'], r['method'])} | {r['runs']} | "
+            f"{fmt(r['to95_median'])}{iqr} | {r['reached_95']}/{r['runs']} | "
+            f"{r['final_score_median']:.3f} [{r['final_score_q25']:.3f}–{r['final_score_q75']:.3f}] | "
+            f"{fmt(r['final_localization_error_median_m'], 2)} | {fmt(r['seconds_median'], 1)} |")
+    return "\n".join(lines) + "\n"
+
+
+def figure_curves(curves, scenario: str):
+    """Fig. 1: collected data against real episodes (log x), median and IQR band per method."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    df = curves[curves["scenario"] == scenario]
+    opt = float(df["optimum"].iloc[0])
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.6))
+    for ax, col, scale in ((axes[0], "score", 1.0), (axes[1], "expected_data", 1.0)):
+        for method in [m for m in METHOD_ORDER if m in set(df["method"])] + \
+                      sorted(set(df["method"]) - set(METHOD_ORDER)):
+            g = df[df["method"] == method].groupby("real_episodes")[col]
+            x = np.array(sorted(g.groups))
+            med, q1, q3 = g.median().loc[x], g.quantile(0.25).loc[x], g.quantile(0.75).loc[x]
+            c = METHOD_COLORS.get(method)
+            n = df[df["method"] == method]["seed"].nunique()
+            ax.plot(x, med * scale, color=c, lw=2, label=f"{METHOD_LABELS.get(method, method)} (n={n})")
+            ax.fill_between(x, q1 * scale, q3 * scale, color=c, alpha=0.2, lw=0)
+        ref = 1.0 if col == "score" else opt
+        ax.axhline(ref, color="k", ls="--", lw=1.2, label="optimum (DP)")
+        if col == "score":
+            ax.axhline(0.95, color="gray", ls=":", lw=1, label="95 % of optimum")
+        ax.set_xscale("log")
+        ax.set_xlabel("real-world episodes")
+        ax.set_ylabel("score (expected data / optimum)" if col == "score" else "expected collected data [bits/s/Hz]")
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0].legend(fontsize=8, loc="lower right")
+    fig.suptitle(f"{scenario}: collected data vs real episodes (median and interquartile band over seeds)")
+    fig.tight_layout()
+    return fig
+
+
+def figure_localization(curves, scenario: str):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    df = curves[(curves["scenario"] == scenario) & curves["localization_error_median_m"].notna()]
+    fig, ax = plt.subplots(figsize=(6.5, 4.2))
+    for method in sorted(set(df["method"])):
+        g = df[df["method"] == method].groupby("real_episodes")
+        x = np.array(sorted(g.groups))
+        med = g["localization_error_median_m"].median().loc[x]
+        q1 = g["localization_error_median_m"].quantile(0.25).loc[x]
+        q3 = g["localization_error_median_m"].quantile(0.75).loc[x]
+        worst = g["localization_error_max_m"].max().loc[x]
+        c = METHOD_COLORS.get(method)
+        ax.plot(x, med, color=c, lw=2, label=f"{METHOD_LABELS.get(method, method)}: median over nodes")
+        ax.fill_between(x, q1, q3, color=c, alpha=0.2, lw=0)
+        ax.plot(x, worst, color=c, lw=1, ls="--", label=f"{METHOD_LABELS.get(method, method)}: worst node")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("real-world episodes")
+    ax.set_ylabel("localization error of unknown nodes [m]")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=7)
+    ax.set_title(f"{scenario}: localization error (median and IQR over seeds)")
+    fig.tight_layout()
+    return fig
+
+
+def figure_trajectory(run: dict):
+    """Fig. 2: the final trajectory of a run, with estimated vs true nodes."""
+    from ..planner import trajectory_of
+    from ..plotting import world_figure
+    from ..scenario import load_scenario
+
+    world = load_scenario(run["scenario_arg"]).world()
+    actions = run["curve"][-1]["actions"]
+    traj = trajectory_of(world, actions)
+    est = np.array(run["estimated_positions"]) if run.get("estimated_positions") else None
+    c = run["curve"][-1]
+    title = (f"{METHOD_LABELS.get(run['method'], run['method'])}, seed {run['seed']}: after "
+             f"{c['real_episodes']} real episodes, score {c['score']:.3f}")
+    return world_figure(world, traj, estimates=est, title=title)
+
+
+def make_report(sweep_dir: str | Path, report_dir: str | Path | None = None) -> dict:
+    """Write every figure and table; returns the paths written."""
+    from ..plotting import save_figure
+
+    runs = load_runs(sweep_dir)
+    if not runs:
+        raise SkyharvestError(f"{sweep_dir}: no finished runs to report on")
+    out = Path(report_dir) if report_dir else Path(sweep_dir) / "report"
+    out.mkdir(parents=True, exist_ok=True)
+    curves, summary = curves_frame(runs), summary_frame(runs)
+    written = {}
+    atomic_write_text(out / "curves.csv", curves.to_csv(index=False), overwrite=True)
+    atomic_write_text(out / "summary.csv", summary.to_csv(index=False), overwrite=True)
+    table = markdown_table(summary)
+    errors = load_errors(sweep_dir)
+    if errors:
+        table += f"\n{len(errors)} failed run(s): " + ", ".join(e["run_id"] for e in errors) + "\n"
+    atomic_write_text(out / "summary.md", table, overwrite=True)
+    written.update(curves=out / "curves.csv", summary_csv=out / "summary.csv", summary_md=out / "summary.md")
+    for scenario in sorted(set(curves["scenario"])):
+        tag = Path(scenario).stem if scenario.endswith(".toml") else scenario
+        written[f"fig1_{tag}"] = save_figure(figure_curves(curves, scenario), out / f"fig1_{tag}.png",
+                                             overwrite=True)
+        if curves[curves["scenario"] == scenario]["localization_error_median_m"].notna().any():
+            written[f"localization_{tag}"] = save_figure(figure_localization(curves, scenario),
+                                                         out / f"localization_{tag}.png", overwrite=True)
+        model_runs = [r for r in runs if r["scenario_arg"] == scenario and r.get("estimated_positions")]
+        if model_runs:
+            pick = next((r for r in model_runs if r["method"] == "model-aided"), model_runs[0])
+            same = sorted((r for r in model_runs if r["method"] == pick["method"]), key=lambda r: r["seed"])
+            written[f"fig2_{tag}"] = save_figure(figure_trajectory(same[0]), out / f"fig2_{tag}.png",
+                                                 overwrite=True)
+    return written

@@ -1,0 +1,25 @@
+"""The paper's comparison in one command: four methods, many seeds, then the report."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from .report import make_report
+from .sweep import sweep
+
+METHODS = ["model-aided", "model-aided-dp", "map-dqn", "dqn"]
+
+# Real episodes per method: enough for the baselines to converge on the paper scenario (measured), and
+# the model-aided methods' full budget.
+FULL = {"seeds": 10, "real_episodes": {"model-aided": 20, "model-aided-dp": 20, "map-dqn": 300, "dqn": 300}}
+QUICK = {"seeds": 3, "real_episodes": {"model-aided": 5, "model-aided-dp": 5, "map-dqn": 60, "dqn": 60}}
+
+
+def reproduce(out: str | Path, quick: bool = False, jobs: int = 2, backend: str = "local",
+              ray_address: str | None = None, scenario: str = "paper", progress: bool = True) -> dict:
+    plan = QUICK if quick else FULL
+    episodes = ",".join(f"{m}={n}" for m, n in plan["real_episodes"].items())
+    counts = sweep([scenario], METHODS, plan["seeds"], episodes, out, backend=backend, jobs=jobs,
+                   ray_address=ray_address, progress=progress)
+    written = make_report(out)
+    return {"counts": counts, "report": {k: str(v) for k, v in written.items()}}

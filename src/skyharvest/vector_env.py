@@ -1,0 +1,72 @@
+"""Many episodes of one world stepped at once in numpy: the fast path for simulated experience.
+
+It is the batched twin of ``env.DataHarvestEnv`` (same observation, safety controller and rewards) with
+no Gymnasium overhead; the tests hold the two to the same transitions.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .channel import rate_from_snr_db
+from .safety import SafetyController
+from .world import COST_HALF, HOVER, World
+
+
+class VectorHarvest:
+    def __init__(self, world: World, n: int, penalty: float = 1.0, reward: str = "expected",
+                 rng: np.random.Generator | None = None):
+        if reward not in ("sampled", "expected"):
+            raise ValueError("reward must be 'sampled' or 'expected'")
+        self.world = world
+        self.n = int(n)
+        self.safety = SafetyController(world.lattice, world.battery_half, penalty)
+        self.reward = reward
+        self.rng = rng if rng is not None else np.random.default_rng()
+        lx, ly = world.city.size
+        pos = world.lattice.positions
+        self._obs_xy = np.column_stack([pos[:, 0] / lx, pos[:, 1] / ly]).astype(np.float32)
+        self.p = np.full(self.n, world.lattice.start_index)
+        self.b = np.full(self.n, world.battery_half)
+
+    def reset(self, mask: np.ndarray | None = None) -> np.ndarray:
+        mask = np.ones(self.n, bool) if mask is None else mask
+        self.p[mask] = self.world.lattice.start_index
+        self.b[mask] = self.world.battery_half
+        return self.obs()
+
+    def obs(self) -> np.ndarray:
+        return obs_of(self._obs_xy, self.p, self.b, self.world.battery_half)
+
+    def safe_mask(self) -> np.ndarray:
+        return self.safety.safe[self.p, self.b]
+
+    def step(self, actions: np.ndarray, active: np.ndarray | None = None):
+        """Step every episode, or only those ``active`` (the others stay put, reward 0, no battery).
+
+        Returns obs, reward, terminated, executed action, overridden.
+        """
+        act = np.ones(self.n, bool) if active is None else np.asarray(active, dtype=bool)
+        a = np.where(act, np.asarray(actions, dtype=int), HOVER)
+        ok = self.safety.safe[self.p, self.b, a] | ~act
+        a_exec = np.where(ok, a, self.safety.fallback[self.p])
+        if self.reward == "expected":
+            data = self.world.step_data[self.p, a_exec]
+        else:
+            w = self.world
+            idx = w.point_index[self.p, a_exec]  # (n, S)
+            g = w.mean_gain_db[idx] + w.sigma_db[idx] * self.rng.standard_normal(idx.shape + (w.n_nodes,))
+            data = rate_from_snr_db(w.radio.snr_db(g)).mean(axis=(1, 2))
+        reward = np.where(act, data - self.safety.penalty * ~ok, 0.0)
+        self.p = self.world.lattice.neighbor[self.p, a_exec]
+        self.b = self.b - np.where(act, COST_HALF[a_exec], 0)
+        return self.obs(), reward, self.b == 0, a_exec, ~ok
+
+
+def obs_of(obs_xy: np.ndarray, p, b, battery_half: int) -> np.ndarray:
+    """The environment's observation [x / Lx, y / Ly, b / b_max] for lattice indices and half-unit batteries."""
+    p, b = np.asarray(p), np.asarray(b)
+    out = np.empty(p.shape + (3,), dtype=np.float32)
+    out[..., :2] = obs_xy[p]
+    out[..., 2] = b / battery_half
+    return out

@@ -1,0 +1,159 @@
+"""Sweeps (skip finished, isolate failures, survive SIGKILL), reports, and the training CLI's contract."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from skyharvest.cli import main
+from skyharvest.experiments.report import load_runs, make_report, summary_frame
+from skyharvest.experiments.sweep import parse_real_episodes, sweep
+from skyharvest.errors import SkyharvestError
+
+from conftest import tiny_scenario_dict
+
+FAST = {"dqn": {"hidden": [16], "learning_starts": 16, "updates_per_step": 1, "batch_size": 16}}
+
+
+def write_tiny(tmp_path: Path, name="tiny.toml", **kw) -> str:
+    d = tiny_scenario_dict(**kw)
+    lines = []
+    for section in ("uav", "channel"):
+        lines.append(f"[{section}]")
+        for k, v in d[section].items():
+            if isinstance(v, dict):
+                v = "{ " + ", ".join(f"{a} = {b}" for a, b in v.items()) + " }"
+            lines.append(f"{k} = {json.dumps(v) if not isinstance(v, str) else v}")
+    g = d["city"]["generator"]
+    lines.append("[city.generator]")
+    lines += [f"{k} = {json.dumps(v)}" for k, v in g.items()]
+    for n in d["nodes"]:
+        lines.append("[[nodes]]")
+        lines.append(f"position = {json.dumps(n['position'])}")
+        lines.append(f"known = {'true' if n.get('known') else 'false'}")
+    p = tmp_path / name
+    p.write_text("\n".join(lines) + "\n")
+    return str(p)
+
+
+def test_parse_real_episodes():
+    assert parse_real_episodes("20", ["dqn", "model-aided"]) == {"dqn": 20, "model-aided": 20}
+    assert parse_real_episodes("5,dqn=30", ["dqn", "map-dqn"]) == {"dqn": 30, "map-dqn": 5}
+    for bad in ("x", "0", "dqn=3", "foo=3,4"):
+        with pytest.raises(SkyharvestError):
+            parse_real_episodes(bad, ["dqn", "map-dqn"] if bad != "dqn=3" else ["dqn", "map-dqn"])
+
+
+def test_sweep_skips_finished_and_redoes_missing(tmp_path):
+    sc = write_tiny(tmp_path)
+    out = tmp_path / "sw"
+    c = sweep([sc], ["dqn"], 2, 3, out, config=FAST, progress=False)
+    assert c == {"total": 2, "skipped": 0, "ok": 2, "error": 0}
+    files = sorted((out / "runs").glob("*.json"))
+    assert [f.name for f in files] == ["tiny__dqn__seed0.json", "tiny__dqn__seed1.json"]
+    before = files[0].read_text()
+    files[1].unlink()
+    c = sweep([sc], ["dqn"], 2, 3, out, config=FAST, progress=False)
+    assert c == {"total": 2, "skipped": 1, "ok": 1, "error": 0}
+    assert files[0].read_text() == before  # a finished run is never redone
+    with pytest.raises(SkyharvestError, match="other settings"):
+        sweep([sc], ["dqn"], 3, 3, out, config=FAST, progress=False)
+
+
+def test_same_seed_same_run_in_a_sweep(tmp_path):
+    sc = write_tiny(tmp_path)
+    sweep([sc], ["dqn"], 1, 3, tmp_path / "a", config=FAST, progress=False)
+    sweep([sc], ["dqn"], 1, 3, tmp_path / "b", config=FAST, progress=False)
+    a = json.loads((tmp_path / "a/runs/tiny__dqn__seed0.json").read_text())
+    b = json.loads((tmp_path / "b/runs/tiny__dqn__seed0.json").read_text())
+    assert a["curve"] == b["curve"]
+
+
+def test_failing_run_is_isolated_and_recorded(tmp_path):
+    good = write_tiny(tmp_path, "good.toml")
+    broken = tmp_path / "sw"
+    # Learning settings the learner refuses: the model-aided run raises inside train, the DQN run is unaffected.
+    c = sweep([good], ["dqn", "model-aided-dp"], 1, 2, broken,
+              config={**FAST, "learning": {"no_such_setting": 1}}, progress=False)
+    errs = sorted((broken / "runs").glob("*.error.json"))
+    oks = sorted(p for p in (broken / "runs").glob("*.json") if not p.name.endswith(".error.json"))
+    assert c["error"] == 1 and c["ok"] == 1 and len(errs) == 1 and len(oks) == 1
+    rec = json.loads(errs[0].read_text())
+    assert rec["method"] == "model-aided-dp" and rec["error"] and "Traceback" in rec["traceback"]
+
+
+@pytest.mark.slow
+def test_sweep_survives_sigkill(tmp_path):
+    sc = write_tiny(tmp_path)
+    out = tmp_path / "sw"
+    cfg = tmp_path / "fast.toml"
+    cfg.write_text('[dqn]\nhidden = [16]\nlearning_starts = 16\nupdates_per_step = 1\nbatch_size = 16\n')
+    cmd = [sys.executable, "-m", "skyharvest.cli", "sweep", sc, "--methods", "dqn", "--seeds", "4",
+           "--real-episodes", "40", "--out", str(out), "--config", str(cfg), "--quiet"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    deadline = time.time() + 120
+    while time.time() < deadline and len(list((out / "runs").glob("*.json"))) < 1:
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    done_before = {p.name: p.read_text() for p in (out / "runs").glob("*.json")}
+    assert 1 <= len(done_before) < 4
+    r = subprocess.run(cmd, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    after = {p.name: p.read_text() for p in (out / "runs").glob("*.json")}
+    assert sorted(after) == [f"tiny__dqn__seed{s}.json" for s in range(4)]  # nothing lost, nothing doubled
+    for name, text in done_before.items():
+        assert after[name] == text
+    # The interrupted runs resumed from their checkpoints to the same result as unbroken runs.
+    ref = tmp_path / "ref"
+    subprocess.run([*cmd[:-5], "--out", str(ref), "--config", str(cfg), "--quiet"], check=True,
+                   capture_output=True)
+    for s in range(4):
+        a = json.loads((out / f"runs/tiny__dqn__seed{s}.json").read_text())
+        b = json.loads((ref / f"runs/tiny__dqn__seed{s}.json").read_text())
+        assert a["curve"] == b["curve"]
+
+
+def test_report_on_synthetic_sweep(tmp_path):
+    runs = tmp_path / "sw" / "runs"
+    runs.mkdir(parents=True)
+    for method, base in (("dqn", 0.3), ("model-aided", 0.9)):
+        for seed in range(3):
+            curve = [{"real_episodes": e, "score": min(1.0, base + 0.02 * e * (seed + 1)),
+                      "expected_data": 100 * min(1.0, base + 0.02 * e * (seed + 1)), "actions": [],
+                      "localization_error_m": [3.0 / e, 5.0 / e] if method == "model-aided" else None}
+                     for e in range(1, 11)]
+            scores = [c["score"] for c in curve]
+            from skyharvest.agents.evaluate import real_episodes_to
+            (runs / f"paper__{method}__seed{seed}.json").write_text(json.dumps({
+                "status": "ok", "run_id": f"paper__{method}__seed{seed}", "scenario_arg": "paper",
+                "method": method, "seed": seed, "optimum": 100.0, "curve": curve,
+                "real_episodes_to_95": real_episodes_to(scores), "localization_error_m": curve[-1]["localization_error_m"],
+                "estimated_positions": None, "seconds": 1.0}))
+    written = make_report(tmp_path / "sw")
+    for key in ("fig1_paper", "localization_paper"):
+        data = Path(written[key]).read_bytes()
+        assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
+    s = summary_frame(load_runs(tmp_path / "sw"))
+    assert list(s["method"]) == ["model-aided", "dqn"]
+    ma = s[s["method"] == "model-aided"].iloc[0]
+    assert ma["runs"] == 3 and ma["reached_95"] == 3 and ma["to95_median"] == 2  # seed 1: 0.9 + 0.04e
+    dq = s[s["method"] == "dqn"].iloc[0]
+    assert dq["reached_95"] == 0 and dq["to95_median"] == float("inf")  # best seed tops out at 0.9
+    md = Path(written["summary_md"]).read_text()
+    assert md.count("\n") == 4 and "standard DQN" in md and "model-aided DQN" in md
+    csv = Path(written["summary_csv"]).read_text().splitlines()
+    assert len(csv) == 3 and csv[0].startswith("scenario,method,runs")
+
+
+def test_report_errors(tmp_path, capsys):
+    assert main(["report", str(tmp_path)]) == 2
+    assert "not a sweep directory" in capsys.readouterr().err
+    (tmp_path / "runs").mkdir()
+    assert main(["report", str(tmp_path)]) == 2
+    assert "no finished runs" in capsys.readouterr().err
