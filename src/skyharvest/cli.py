@@ -69,6 +69,88 @@ def _run_oracle(args) -> int:
     return 0
 
 
+# ---- localize -------------------------------------------------------------------------------------
+def _add_localize(sub) -> None:
+    p = sub.add_parser(
+        "localize",
+        help="fly random safe episodes, learn the channel from the anchors and localize the unknown nodes",
+        description="Fly N real episodes in the true world with a seeded uniformly random safe policy, log "
+        "every measurement, learn the channel network from the anchors' measurements (classified by the 3D "
+        "map) and localize every unknown node by map-aware PSO (paper section IV-A). Reports each node's "
+        "estimate and error and the channel RMSE for LoS and NLoS (SPEC section 8).",
+    )
+    p.add_argument("scenario", help="scenario TOML file, or a builtin scenario name (paper)")
+    p.add_argument("--flights", default="5", metavar="N", help="real episodes to fly (>= 1, default 5)")
+    p.add_argument("--seed", default="0", metavar="S", help="random seed (>= 0; same seed, same result)")
+    p.add_argument("--json", action="store_true", help="print one JSON object {estimates, channel_rmse_db, "
+                   "measurements, seconds, ...} on stdout")
+    p.add_argument("--plot", metavar="FILE.png", help="learned vs true channel, and the map with true and "
+                   "estimated nodes")
+    p.add_argument("--force", action="store_true", help="overwrite an existing --plot or --save-log file")
+    p.add_argument("--save-log", metavar="FILE.npz", help="write every measurement (earlier --log ones included)")
+    p.add_argument("--log", metavar="FILE.npz", help="add the measurements of an earlier --save-log of this scenario")
+    p.set_defaults(run=_run_localize)
+
+
+def _whole_number(option: str, text: str, low: int) -> int:
+    try:
+        value = int(text, 10)
+    except (TypeError, ValueError):
+        raise SkyharvestError(f"{option}: must be a whole number >= {low} (got {text!r})") from None
+    if value < low:
+        raise SkyharvestError(f"{option}: must be a whole number >= {low} (got {value})")
+    return value
+
+
+def _run_localize(args) -> int:
+    from .learn.learned_world import run_pipeline
+    from .learn.log import MeasurementLog, scenario_fingerprint
+    from .scenario import load_scenario
+
+    flights = _whole_number("--flights", args.flights, 1)
+    seed = _whole_number("--seed", args.seed, 0)
+    _check_png(args.plot, args.force)
+    if args.save_log is not None:
+        out = Path(args.save_log)
+        if out.suffix.lower() != ".npz":
+            raise SkyharvestError(f"--save-log {args.save_log}: the log must be a .npz file")
+        if out.exists() and not args.force:
+            raise SkyharvestError(f"--save-log {args.save_log}: already exists (refusing to overwrite; pass --force)")
+    scenario = load_scenario(args.scenario)
+    earlier = None
+    if args.log is not None:
+        earlier = MeasurementLog.load(args.log, n_nodes=len(scenario.nodes_xy), fingerprint=scenario_fingerprint(scenario))
+    result = run_pipeline(scenario, flights, seed, log=earlier)
+    report = result.report
+    if args.save_log is not None:
+        result.log.save(args.save_log, overwrite=args.force)
+    if args.plot:
+        from .learn.plots import localization_figure
+        from .plotting import save_figure
+
+        fig = localization_figure(scenario, result.log, result.channel, result.estimates, report)
+        save_figure(fig, args.plot, overwrite=args.force)
+    if args.json:
+        _print_json(report.to_json())
+    else:
+        r = report.channel_rmse_db
+        fmt = lambda v: "n/a" if v is None else f"{v:.3f}"  # noqa: E731
+        print(f"scenario: {scenario.source}")
+        print(f"flights: {report.flights} ({report.new_flights} new), measurements: {report.measurements}")
+        for e in report.estimates:
+            x, y = e.position
+            print(f"node {e.node}: estimate ({x:.2f}, {y:.2f}), error {e.error_m:.2f} m")
+        print(f"channel RMSE: LoS {fmt(r['los'])} dB, NLoS {fmt(r['nlos'])} dB")
+        print(f"learning + localization: {report.seconds:.2f} s")
+        for note in report.notes:
+            print(f"note: {note}")
+        if args.save_log:
+            print(f"log: {args.save_log}")
+        if args.plot:
+            print(f"figure: {args.plot}")
+    return 0
+
+
 # ---- city -----------------------------------------------------------------------------------------
 def _add_city(sub) -> None:
     p = sub.add_parser(
@@ -280,6 +362,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     _add_oracle(sub)
+    _add_localize(sub)
     _add_city(sub)
     _add_train(sub)
     _add_sweep(sub)

@@ -22,7 +22,7 @@ class DQNAgent:
         self.q = QNetwork(obs_dim, n_actions, cfg.hidden)
         self.q_target = QNetwork(obs_dim, n_actions, cfg.hidden)
         self.q_target.load_state_dict(self.q.state_dict())
-        self.optimizer = torch.optim.Adam(self.q.parameters(), lr=cfg.lr)
+        self.optimizer = torch.optim.Adam(self.q.parameters(), lr=cfg.lr, fused=True)
         self.rng = np.random.default_rng(seed)  # exploration and replay sampling
         self.gradient_steps = 0
 

@@ -184,7 +184,7 @@ class _ModelAided:
         self.learned_world = self.learner.world()
 
 
-class ModelAidedDQN(_DQNMethod, _ModelAided):
+class ModelAidedDQN(_ModelAided, _DQNMethod):
     """Algorithm 1, line by line."""
 
     def __init__(self, ctx: RunContext):

@@ -1,0 +1,184 @@
+"""The channel network psi_theta: eq. 16 by hand, recovery of a noise-free channel, the tabulated
+fast path, determinism, the one-class fallback, and the Channel interface."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from skyharvest.channel import link_geometry
+from skyharvest.errors import LearningError
+from skyharvest.learn.channel_net import (ChannelNetConfig, LearnedChannel, TrainingSet, anchor_training_set,
+                                          nll_eq16, train_channel)
+from skyharvest.learn.log import MeasurementLog
+
+SL, SN = math.sqrt(2.0), math.sqrt(5.0)
+H = 60.0
+
+
+def geometry(ground):
+    ground = np.asarray(ground, dtype=float)
+    return link_geometry(np.column_stack([ground, np.zeros_like(ground), np.full_like(ground, H)]), np.zeros(3))
+
+
+@pytest.fixture(scope="module")
+def noise_free(paper):
+    """A network trained on exact mean gains of the true segmented channel, both classes, 0-500 m ground."""
+    rng = np.random.default_rng(0)
+    ground = rng.uniform(0.0, 500.0, 600)
+    los = rng.random(600) < 0.5
+    d, phi = geometry(ground)
+    data = TrainingSet.from_measurements(d, phi, los, paper.channel.mean_gain_db(d, phi, los))
+    data.extent = (H, 600.0, H)
+    return train_channel(data, SL, SN, ChannelNetConfig(seed=0))
+
+
+def test_nll_eq16_by_hand():
+    g = np.array([-70.0, -80.0, -100.0])
+    psi = np.array([-71.0, -78.0, -103.0])
+    w = np.array([True, True, False])
+    # log(2/5) * 2 + (1 + 4) / 2 + 9 / 5
+    want = math.log(2.0 / 5.0) * 2 + 5.0 / 2.0 + 9.0 / 5.0
+    assert nll_eq16(g, psi, w, SL, SN) == pytest.approx(want, rel=1e-12)
+
+
+def test_reported_nll_is_eq16_over_raw_measurements(paper, paper_world):
+    """Training runs on per-cell statistics; the NLL it reports must equal eq. 16 over the raw rows."""
+    rng = np.random.default_rng(5)
+    log = MeasurementLog.for_scenario(paper)
+    world = paper_world
+    for f in range(2):
+        for p in rng.choice(world.lattice.n, 15):
+            log.add_step(*world.sample_step(int(p), 0, rng)[:2], flight=f)  # hovers: repeated points
+    data = anchor_training_set(log, paper)
+    assert (data.count > 1).any()
+    ch = train_channel(data, SL, SN, ChannelNetConfig(max_iter=30, inits=1))
+    anchors = np.flatnonzero(paper.known)
+    xy, node, g = log.select(anchors)
+    uav = np.column_stack([xy, np.full(len(xy), paper.uav.altitude)])
+    nodes = np.column_stack([paper.nodes_xy[node], np.zeros(len(node))])
+    los = paper.los_index.los(uav, nodes)
+    d, phi = link_geometry(uav, nodes)
+    want = nll_eq16(g, ch.mean_gain_db(d, phi, los), los, SL, SN)
+    assert ch.info["nll"] == pytest.approx(want, rel=1e-9)
+    assert ch.info["measurements"] == len(g) == data.n_measurements
+
+
+def test_recovers_noise_free_channel(noise_free, paper):
+    ground = np.linspace(0.0, 500.0, 1001)
+    d, phi = geometry(ground)
+    for flag in (True, False):
+        w = np.full(len(d), flag)
+        err = noise_free.mean_gain_db(d, phi, w) - paper.channel.mean_gain_db(d, phi, w)
+        # default settings, init seeds 0-5 measured: RMSE 0.002-0.035 dB, max 0.006-0.11 dB
+        assert np.sqrt(np.mean(err**2)) < 0.05, flag
+        assert np.abs(err).max() < 0.15, flag
+    assert noise_free.info["fit_rmse_db"] < 0.05
+
+
+def test_table_interpolation_error_is_tiny(noise_free):
+    table = noise_free.table(H, 1001.0, step=0.05)
+    rng = np.random.default_rng(1)
+    ground = rng.uniform(0.0, 1000.0, 20000)
+    d, phi = geometry(ground)
+    for flag in (True, False):
+        w = np.full(len(d), flag)
+        assert np.abs(table(ground, w) - noise_free.mean_gain_db(d, phi, w)).max() < 1e-3
+    # exact at the grid points
+    grid = np.arange(0, 200) * 0.05
+    d, phi = geometry(grid)
+    np.testing.assert_allclose(table(grid, np.ones(200, bool)), noise_free.mean_gain_db(d, phi, np.ones(200, bool)),
+                               atol=1e-9)
+
+
+def test_channel_interface_shapes_and_sigmas(noise_free):
+    d = np.full((4, 3), 150.0)
+    phi = np.full((4, 3), 1.0)
+    los = np.zeros((4, 3), bool)
+    los[0] = True
+    out = noise_free.mean_gain_db(d, phi, los)
+    assert out.shape == (4, 3) and np.isfinite(out).all()
+    assert out[0, 0] > out[1, 0]  # LoS stronger than NLoS at the same geometry
+    np.testing.assert_allclose(noise_free.sigma_db(los), np.where(los, SL, SN))
+
+
+def _small_set(paper, seed=0, n=300):
+    rng = np.random.default_rng(seed)
+    ground = rng.uniform(0.0, 400.0, n)
+    los = rng.random(n) < 0.5
+    d, phi = geometry(ground)
+    g = paper.channel.mean_gain_db(d, phi, los) + np.where(los, SL, SN) * rng.standard_normal(n)
+    return TrainingSet.from_measurements(d, phi, los, g)
+
+
+def test_deterministic_for_a_seed_and_global_rng_untouched(paper):
+    data = _small_set(paper)
+    cfg = ChannelNetConfig(max_iter=60, inits=2, seed=11)
+    torch.manual_seed(123)
+    before = torch.get_rng_state().clone()
+    threads = torch.get_num_threads()
+    a = train_channel(data, SL, SN, cfg)
+    assert torch.equal(torch.get_rng_state(), before) and torch.get_num_threads() == threads
+    b = train_channel(data, SL, SN, cfg)
+    c = train_channel(data, SL, SN, ChannelNetConfig(max_iter=60, inits=2, seed=12))
+    d, phi = geometry(np.linspace(0, 800, 97))
+    w = np.arange(97) % 2 == 0
+    assert a.mean_gain_db(d, phi, w).tobytes() == b.mean_gain_db(d, phi, w).tobytes()
+    assert a.mean_gain_db(d, phi, w).tobytes() != c.mean_gain_db(d, phi, w).tobytes()
+
+
+def test_state_dict_round_trip(paper):
+    ch = train_channel(_small_set(paper), SL, SN, ChannelNetConfig(max_iter=40, inits=1))
+    back = LearnedChannel.from_state_dict(ch.state_dict())
+    d, phi = geometry(np.linspace(0, 800, 50))
+    w = np.arange(50) % 3 == 0
+    assert ch.mean_gain_db(d, phi, w).tobytes() == back.mean_gain_db(d, phi, w).tobytes()
+
+
+def test_one_class_fallback_and_no_data(paper):
+    data = _small_set(paper)
+    only_los = TrainingSet(data.distance[data.los], data.elevation[data.los], data.los[data.los],
+                           data.mean[data.los], data.count[data.los], data.ss[data.los])
+    ch = train_channel(only_los, SL, SN, ChannelNetConfig(max_iter=40, inits=1))
+    assert ch.shared_class is True and ch.info["shared_class"] is True
+    d, phi = geometry(np.linspace(0, 500, 20))
+    a = ch.mean_gain_db(d, phi, np.ones(20, bool))
+    assert np.isfinite(a).all()
+    np.testing.assert_array_equal(a, ch.mean_gain_db(d, phi, np.zeros(20, bool)))
+    np.testing.assert_allclose(ch.sigma_db(np.array([True, False])), [SL, SN])  # classes keep their sigmas
+    empty = TrainingSet(*(np.zeros(0) for _ in range(3)), np.zeros(0), np.zeros(0), np.zeros(0))
+    with pytest.raises(LearningError):
+        train_channel(empty, SL, SN)
+    with pytest.raises(LearningError, match="anchor"):
+        anchor_training_set(MeasurementLog.for_scenario(paper), paper)
+
+
+def test_roughness_prior_fixes_extrapolation(paper):
+    """Beyond the anchors' range the penalised fit continues the log-distance trend; measured, not assumed."""
+    rng = np.random.default_rng(2)
+    ground = rng.uniform(0.0, 450.0, 500)  # anchors seen out to 450 m, queried out to 800 m (as in the paper map)
+    los = rng.random(500) < 0.5
+    d, phi = geometry(ground)
+    g = paper.channel.mean_gain_db(d, phi, los)
+    data = TrainingSet.from_measurements(d, phi, los, g)
+    data.extent = (H, 1000.0, H)
+    far = np.linspace(600.0, 800.0, 50)
+    dfar, pfar = geometry(far)
+    errs = {}
+    for rough in (0.0, 1e-2):
+        ch = train_channel(data, SL, SN, ChannelNetConfig(roughness=rough, seed=0))
+        e = [ch.mean_gain_db(dfar, pfar, np.full(50, f)) - paper.channel.mean_gain_db(dfar, pfar, np.full(50, f))
+             for f in (True, False)]
+        errs[rough] = float(np.sqrt(np.mean(np.square(e))))
+    assert errs[1e-2] < 0.5
+    assert errs[1e-2] < errs[0.0]
+
+
+def test_bad_config():
+    with pytest.raises(ValueError):
+        ChannelNetConfig(hidden=(60,), activations=("tanh", "relu"))
+    with pytest.raises(ValueError):
+        ChannelNetConfig(activations=("tanh", "swish"))
+    with pytest.raises(ValueError):
+        ChannelNetConfig(optimizer="sgd")
