@@ -196,6 +196,7 @@ def run_ablation(sc, world, seeds, logs):
     from skyharvest.learn.channel_net import ChannelNetConfig
     from skyharvest.learn.learned_world import channel_rmse, learn_channel
     from skyharvest.learn.localize import LocalizeConfig, localize_nodes
+    from skyharvest.learn.log import MeasurementLog
 
     base = ChannelNetConfig()
     channel_variants = {
@@ -218,9 +219,23 @@ def run_ablation(sc, world, seeds, logs):
             nlos.append(r["nlos"])
             if cfg is base:
                 default_channels.append(ch)
-        out["channel"][name] = {"rmse_los_db": los, "rmse_nlos_db": nlos, "seconds": secs}
-        print(f"  channel, {name}: RMSE LoS median {np.median(los):.3f} worst {np.max(los):.3f}, NLoS median "
-              f"{np.median(nlos):.3f} worst {np.max(nlos):.3f} dB, {np.mean(secs):.2f} s", flush=True)
+        _channel_row(out, name, los, nlos, secs)
+    # As inside the agents' loop: fine-tuned flight by flight (WorldLearner), timed at the last flight.
+    los, nlos, secs = [], [], []
+    for s, log in zip(seeds, logs):
+        ch = None
+        for f in range(int(log.flight.min()), int(log.flight.max()) + 1):
+            keep = log.flight <= f
+            sub = MeasurementLog.for_scenario(sc)
+            sub.add(log.uav_xy[keep], log.node[keep], log.gain_db[keep], log.flight[keep])
+            t = time.perf_counter()
+            ch = learn_channel(sub, sc, dataclasses.replace(base, seed=s), init=ch)
+            dt = time.perf_counter() - t
+        secs.append(dt)
+        r = channel_rmse(world, ch)
+        los.append(r["los"])
+        nlos.append(r["nlos"])
+    _channel_row(out, "fine-tuned flight by flight (warm start, as in the agents)", los, nlos, secs)
     loc_base = LocalizeConfig()
     loc_variants = {
         "default (robust scan, zoom, 2 swarms)": loc_base,
@@ -234,16 +249,22 @@ def run_ablation(sc, world, seeds, logs):
             t = time.perf_counter()
             est = _naive_pso(sc, log, ch, s) if cfg == "naive" else localize_nodes(log, sc, ch, cfg, seed=s)
             secs.append(time.perf_counter() - t)
-            errs += [float(math.dist(e_pos, sc.nodes_xy[k])) for k, e_pos in est]
+            errs += [float(math.dist(e.position, sc.nodes_xy[e.node])) for e in est]
         out["localize"][name] = {"errors_m": errs, "seconds": secs}
         print(f"  localize, {name}: median {np.median(errs):.2f} m, worst {np.max(errs):.2f} m, "
               f"> 10 m: {int(np.sum(np.array(errs) > 10))}/{len(errs)}, {np.mean(secs):.2f} s/seed", flush=True)
     return out
 
 
+def _channel_row(out, name, los, nlos, secs):
+    out["channel"][name] = {"rmse_los_db": los, "rmse_nlos_db": nlos, "seconds": secs}
+    print(f"  channel, {name}: RMSE LoS median {np.median(los):.3f} worst {np.max(los):.3f}, NLoS median "
+          f"{np.median(nlos):.3f} worst {np.max(nlos):.3f} dB, {np.mean(secs):.2f} s", flush=True)
+
+
 def _naive_pso(sc, log, channel, seed):
     """A plain PSO (40 particles, 100 iterations) started uniformly over the map, no scan: the baseline."""
-    from skyharvest.learn.localize import FeasibleMap, NodeObjective
+    from skyharvest.learn.localize import FeasibleMap, NodeEstimate, NodeObjective
     from skyharvest.learn.pso import PSOConfig, pso
 
     unknown = np.flatnonzero(~sc.known)
@@ -259,7 +280,7 @@ def _naive_pso(sc, log, channel, seed):
         init = fmap.project(rng.uniform([0, 0], sc.city.size, (40, 2)), fmap.grid(50.0)[:40])
         res = pso(obj, np.zeros(2), np.asarray(sc.city.size), rng, PSOConfig(n_particles=40, iterations=100),
                   init=init, constraint=fmap.project)
-        out.append((int(k), res.x))
+        out.append(NodeEstimate(int(k), np.asarray(res.x, dtype=float), float(res.f), obj.n_measurements))
     return out
 
 

@@ -1,3 +1,6 @@
+import json
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -27,6 +30,27 @@ def tiny_scenario_dict(battery=4.0, start=(50.0, 50.0), end=(100.0, 50.0), sampl
         "nodes": [{"position": [10.0, 10.0], "known": True}, {"position": [140.0, 75.0]},
                   {"position": [70.0, 130.0]}],
     }
+
+
+def write_tiny(tmp_path: Path, name="tiny.toml", **kw) -> str:
+    d = tiny_scenario_dict(**kw)
+    lines = []
+    for section in ("uav", "channel"):
+        lines.append(f"[{section}]")
+        for k, v in d[section].items():
+            if isinstance(v, dict):
+                v = "{ " + ", ".join(f"{a} = {b}" for a, b in v.items()) + " }"
+            lines.append(f"{k} = {json.dumps(v) if not isinstance(v, str) else v}")
+    g = d["city"]["generator"]
+    lines.append("[city.generator]")
+    lines += [f"{k} = {json.dumps(v)}" for k, v in g.items()]
+    for n in d["nodes"]:
+        lines.append("[[nodes]]")
+        lines.append(f"position = {json.dumps(n['position'])}")
+        lines.append(f"known = {'true' if n.get('known') else 'false'}")
+    p = tmp_path / name
+    p.write_text("\n".join(lines) + "\n")
+    return str(p)
 
 
 @pytest.fixture(scope="session")

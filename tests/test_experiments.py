@@ -15,30 +15,11 @@ from skyharvest.experiments.report import load_runs, make_report, summary_frame
 from skyharvest.experiments.sweep import parse_real_episodes, sweep
 from skyharvest.errors import SkyharvestError
 
-from conftest import tiny_scenario_dict
+from conftest import write_tiny
 
 FAST = {"dqn": {"hidden": [16], "learning_starts": 16, "updates_per_step": 1, "batch_size": 16}}
 
 
-def write_tiny(tmp_path: Path, name="tiny.toml", **kw) -> str:
-    d = tiny_scenario_dict(**kw)
-    lines = []
-    for section in ("uav", "channel"):
-        lines.append(f"[{section}]")
-        for k, v in d[section].items():
-            if isinstance(v, dict):
-                v = "{ " + ", ".join(f"{a} = {b}" for a, b in v.items()) + " }"
-            lines.append(f"{k} = {json.dumps(v) if not isinstance(v, str) else v}")
-    g = d["city"]["generator"]
-    lines.append("[city.generator]")
-    lines += [f"{k} = {json.dumps(v)}" for k, v in g.items()]
-    for n in d["nodes"]:
-        lines.append("[[nodes]]")
-        lines.append(f"position = {json.dumps(n['position'])}")
-        lines.append(f"known = {'true' if n.get('known') else 'false'}")
-    p = tmp_path / name
-    p.write_text("\n".join(lines) + "\n")
-    return str(p)
 
 
 def test_parse_real_episodes():

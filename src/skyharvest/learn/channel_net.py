@@ -34,8 +34,12 @@ Design, each choice measured (``benchmarks/bench_localization.py`` reruns the co
   networks from different seeded initialisations can be trained, the lowest objective kept; with this
   initialisation a second start did not lower the worst channel RMSE over 10 flight seeds, so the
   default is one.
-* Retrained from scratch whenever the log grows (no fine-tuning): training takes a few seconds at most,
-  and the learned channel is then a function of (log, seed) alone, not of the order flights arrived in.
+* Fine-tuned as the log grows (``WorldLearner``, ``warm_start``): the first fit starts from scratch; each
+  later fit starts from the previous network *and its input/target normalisation* (so it starts from the
+  very function learned before) and runs at most ``warm_iter`` L-BFGS iterations. Inside the agents'
+  loop this cut the channel's time per real episode from ~2 s to a fraction of it at no measured
+  loss of RMSE (``benchmarks/bench_localization.py`` reports both). ``warm_start=False`` retrains from
+  scratch each time, so the channel is a function of (log, seed) alone.
 * Deterministic for a seed: weights are initialised from a local ``torch.Generator``; the global torch RNG
   is seeded inside ``torch.random.fork_rng`` (so callers' RNG state is untouched) and training runs on
   one thread (``threads``), restored afterwards. Two threads were measured 10x slower on the shared
@@ -87,6 +91,8 @@ class ChannelNetConfig:
     tolerance: float = 1e-12  # L-BFGS stops when the loss changes less than this
     history: int = 50  # L-BFGS memory
     inits: int = 1  # networks trained from different initialisations; the lowest objective is kept
+    warm_start: bool = True  # later fits (WorldLearner) start from the previous network
+    warm_iter: int = 150  # L-BFGS iterations of a warm-started fit
     roughness: float = 1e-2  # penalty on d^2 psi / d(log d)^2 over the scenario's distance extent
     collocation: int = 64  # points per class on which the roughness is measured
     seed: int = 0
@@ -101,8 +107,8 @@ class ChannelNetConfig:
             raise ValueError("distance_feature must be 'log' or 'linear'")
         if self.optimizer not in ("lbfgs", "adam"):
             raise ValueError("optimizer must be 'lbfgs' or 'adam'")
-        if self.max_iter < 1 or self.threads < 1 or self.inits < 1 or self.history < 1:
-            raise ValueError("max_iter, threads, inits and history must be >= 1")
+        if min(self.max_iter, self.threads, self.inits, self.history, self.warm_iter) < 1:
+            raise ValueError("max_iter, warm_iter, threads, inits and history must be >= 1")
         if self.roughness < 0 or self.collocation < 3:
             raise ValueError("roughness must be >= 0 and collocation >= 3")
 
@@ -309,11 +315,12 @@ class LearnedChannel:
 
 
 def train_channel(data: TrainingSet, sigma_los: float, sigma_nlos: float,
-                  config: ChannelNetConfig = ChannelNetConfig()) -> LearnedChannel:
+                  config: ChannelNetConfig = ChannelNetConfig(), init: "LearnedChannel | None" = None) -> LearnedChannel:
     """Fit psi_theta to classified anchor measurements by the sigma-weighted squared error (eq. 16-17).
 
     ``config.inits`` networks are trained from different seeded initialisations and the one with the
-    lowest training objective is kept.
+    lowest training objective is kept. ``init``: fine-tune that channel instead (its weights and
+    normalisation, ``config.warm_iter`` iterations), when it has the same architecture and classes.
     """
     t0 = time.perf_counter()
     data = data.merged()
@@ -332,6 +339,11 @@ def train_channel(data: TrainingSet, sigma_los: float, sigma_nlos: float,
     tmean = float(np.average(m, weights=wts))
     tscale = float(np.sqrt(np.average((m - tmean) ** 2, weights=wts)))
     tscale = tscale if tscale > 1e-9 * max(abs(tmean), 1.0) else 1.0
+    warm = init is not None and init.shared_class == shared and all(
+        getattr(init.config, k) == getattr(config, k) for k in ("hidden", "activations", "distance_feature"))
+    if warm:
+        fmean, fscale = np.asarray(init.feature_mean, dtype=float), np.asarray(init.feature_scale, dtype=float)
+        tmean, tscale = float(init.target_mean), float(init.target_scale)
     wflag = w.astype(float) if shared is None else np.full(len(w), float(shared))
     x = torch.from_numpy(np.column_stack([(feats - fmean) / fscale, wflag]))
     y = torch.from_numpy((m - tmean) / tscale)
@@ -356,11 +368,14 @@ def train_channel(data: TrainingSet, sigma_los: float, sigma_nlos: float,
 
     best_net, best_loss, iters_total = None, math.inf, 0
     with _torch_session(config.seed, config.threads):
-        for r in range(config.inits):
+        for r in range(1 if warm else config.inits):
             seed = int(np.random.SeedSequence([config.seed, r]).generate_state(1)[0])
             net = _Net(config, torch.Generator().manual_seed(seed))
+            if warm:
+                net.load_state_dict(init.net.state_dict())
             loss_fn = _objective(net, x, y, wt, config.roughness, rough)
-            iters_total += _optimise(net, loss_fn, config)
+            iters_total += _optimise(net, loss_fn, dataclasses.replace(config, max_iter=config.warm_iter) if warm
+                                     else config)
             with torch.no_grad():
                 final = float(loss_fn())
             if math.isfinite(final) and final < best_loss:
@@ -376,7 +391,7 @@ def train_channel(data: TrainingSet, sigma_los: float, sigma_nlos: float,
     ch.info = {"nll": nll, "objective": best_loss, "fit_rmse_db": float(np.sqrt((n * (m - psi) ** 2).sum() / n.sum())),
                "iterations": iters_total, "seconds": time.perf_counter() - t0, "rows": int(len(m)),
                "measurements": int(n.sum()), "los_measurements": int(n[w].sum()),
-               "nlos_measurements": int(n[~w].sum()), "shared_class": shared}
+               "nlos_measurements": int(n[~w].sum()), "shared_class": shared, "warm_start": bool(warm)}
     return ch
 
 

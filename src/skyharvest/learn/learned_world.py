@@ -59,10 +59,11 @@ def fly_random_safe(world: World, log: MeasurementLog, flights: int, seed: int, 
     return steps
 
 
-def learn_channel(log: MeasurementLog, scenario, config: ChannelNetConfig = ChannelNetConfig()) -> LearnedChannel:
-    """psi_theta* from the anchors' measurements in ``log`` (classified by the 3D map)."""
+def learn_channel(log: MeasurementLog, scenario, config: ChannelNetConfig = ChannelNetConfig(),
+                  init: LearnedChannel | None = None) -> LearnedChannel:
+    """psi_theta* from the anchors' measurements in ``log`` (classified by the 3D map); ``init``: fine-tune it."""
     ch = scenario.channel
-    return train_channel(anchor_training_set(log, scenario), ch.los.sigma_db, ch.nlos.sigma_db, config)
+    return train_channel(anchor_training_set(log, scenario), ch.los.sigma_db, ch.nlos.sigma_db, config, init=init)
 
 
 def estimated_positions(scenario, estimates) -> np.ndarray:

@@ -1,8 +1,8 @@
 """``WorldLearner``: phase 2 of Algorithm 1 for the agents — measurement log in, learned world out.
 
-Every ``update(log)`` retrains the channel network from scratch on the anchors' measurements and
-re-localizes every unknown node (see ``channel_net`` for why from scratch), then builds the learned
-world. Settings come as one flat mapping (the ``[learning]`` table of a training config); its keys are
+Every ``update(log)`` refits the channel network on the anchors' measurements (the first time from
+scratch, later fine-tuned from the previous fit unless ``warm_start`` is off; see ``channel_net``) and
+re-localizes every unknown node, then builds the learned world. Settings come as one flat mapping (the ``[learning]`` table of a training config); its keys are
 the fields of ``ChannelNetConfig`` (except ``seed``: the learner's seed is used), ``LocalizeConfig``
 (except ``pso``) and ``PSOConfig``. An unknown key or a bad value is a ``LearningError`` naming it.
 """
@@ -100,7 +100,8 @@ class WorldLearner:
 
     def update(self, log):
         """Retrain the channel, re-localize, and return the learned world."""
-        self.channel = learn_channel(log, self.scenario, self.config.channel)
+        init = self.channel if self.config.channel.warm_start else None
+        self.channel = learn_channel(log, self.scenario, self.config.channel, init=init)
         self.node_estimates = localize_nodes(log, self.scenario, self.channel, self.config.localize, seed=self.seed)
         self.updates += 1
         return self.world()

@@ -1,0 +1,151 @@
+"""Whole training runs on the tiny scenario: learning, scoring, stored transitions, determinism, resume."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from skyharvest.agents.config import TrainConfig
+from skyharvest.agents.train import METHODS, RunContext, StandardDQN, train
+from skyharvest.planner import expected_data, fly
+from skyharvest.scenario import load_scenario
+
+from conftest import write_tiny
+
+SMALL = {"dqn": {"hidden": [32, 32], "learning_starts": 32, "batch_size": 32, "updates_per_step": 2},
+         "model": {"sim_episodes": 20, "sim_parallel": 8},
+         "learning": {"max_iter": 100, "warm_iter": 30, "grid_step": 10.0}}
+
+
+def cfg(extra=None) -> TrainConfig:
+    d = json.loads(json.dumps(SMALL))
+    for k, v in (extra or {}).items():
+        d.setdefault(k, {}).update(v) if isinstance(v, dict) else d.__setitem__(k, v)
+    return TrainConfig.from_dict(d)
+
+
+@pytest.fixture(scope="module")
+def tiny_file(tmp_path_factory):
+    return write_tiny(tmp_path_factory.mktemp("sc"), battery=6.0)
+
+
+@pytest.fixture(scope="module")
+def tiny6(tiny_file):
+    return load_scenario(tiny_file)
+
+
+def _curve(res):
+    return [(c["score"], c["expected_data"], tuple(c["actions"])) for c in res.curve]
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_evaluation_is_the_true_value_of_the_flown_actions(tiny6, method):
+    res = train(tiny6, method, 0, 3, cfg())
+    world = tiny6.world()
+    ctx = RunContext(tiny6, 0, cfg())
+    assert res.optimum == pytest.approx(ctx.optimum)
+    for c in res.curve:
+        # the stored actions are as executed: flying them again is never overridden
+        flight = fly(world, c["actions"], ctx.safety)
+        assert not any(flight.overridden)
+        assert c["expected_data"] == pytest.approx(expected_data(world, c["actions"], ctx.safety), rel=1e-12)
+        assert c["score"] == pytest.approx(c["expected_data"] / res.optimum, rel=1e-12)
+        assert 0.0 <= c["score"] <= 1.0 + 1e-12
+    if method.startswith("model-aided"):
+        assert res.localization_error_m is not None and len(res.localization_error_m) == int((~tiny6.known).sum())
+
+
+def test_standard_dqn_learns_on_the_tiny_scenario(tiny6):
+    res = train(tiny6, "dqn", 0, 60, cfg())
+    scores = [c["score"] for c in res.curve]
+    assert np.mean(scores[-10:]) > np.mean(scores[:10]) + 0.1
+    assert scores[-1] >= 0.9
+
+
+def test_model_aided_methods_reach_the_optimum_quickly(tiny6):
+    dp = train(tiny6, "model-aided-dp", 0, 3, cfg())
+    assert dp.curve[-1]["score"] >= 0.95
+    ma = train(tiny6, "model-aided", 0, 4, cfg({"model": {"sim_episodes": 150}}))
+    scores = [c["score"] for c in ma.curve]
+    assert scores[0] < 0.6 and min(scores[1:]) >= 0.95  # the untrained first flight, then near-optimal
+
+
+def test_overridden_steps_store_the_chosen_action_and_the_penalty(tiny6):
+    ctx = RunContext(tiny6, 0, cfg())
+    runner = StandardDQN(ctx)
+    store = runner._store(runner.real_buffer)
+    overridden = []
+
+    def on_step(obs, a, r, next_obs, term, info):
+        store(obs, a, r, next_obs, term, info)
+        overridden.append((a, info["action"], info["overridden"], r, info["data"]))
+
+    ctx.fly_real(lambda o: 0, on_step)  # hover until the controller forces the way to the end
+    n = len(overridden)
+    assert any(o[2] for o in overridden), "hovering to the end must be overridden at some step"
+    stored = runner.real_buffer.state_dict()
+    acts = np.asarray(stored["action"])[:n]
+    rewards = np.asarray(stored["reward"])[:n]
+    for k, (chosen, executed, over, r, data) in enumerate(overridden):
+        assert acts[k] == chosen == 0
+        if over:
+            assert executed != chosen
+            assert rewards[k] == pytest.approx(data - ctx.penalty)
+        else:
+            assert rewards[k] == pytest.approx(data)
+
+
+@pytest.mark.parametrize("method", ["model-aided", "dqn"])
+def test_same_seed_same_curve(tiny6, method):
+    a = train(tiny6, method, 3, 3, cfg())
+    b = train(tiny6, method, 3, 3, cfg())
+    assert _curve(a) == _curve(b)
+    assert a.localization_error_m == b.localization_error_m
+    c = train(tiny6, method, 4, 3, cfg())
+    assert _curve(c) != _curve(a) or c.localization_error_m != a.localization_error_m
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_resume_equals_the_unbroken_run(tiny6, tmp_path, method):
+    whole = train(tiny6, method, 1, 4, cfg(), out=tmp_path / "a")
+    train(tiny6, method, 1, 4, cfg(), out=tmp_path / "b", stop_after=2)
+    assert not (tmp_path / "b" / "result.json").exists()
+    resumed = train(tiny6, method, 1, 4, cfg(), out=tmp_path / "b", resume=True)
+    assert _curve(resumed) == _curve(whole)
+    assert resumed.localization_error_m == whole.localization_error_m
+    ra = json.loads((tmp_path / "a" / "result.json").read_text())
+    rb = json.loads((tmp_path / "b" / "result.json").read_text())
+    assert ra["curve"] == rb["curve"]
+
+
+def test_resume_after_sigkill_equals_the_unbroken_run(tiny_file, tiny6, tmp_path):
+    from skyharvest.agents.config import config_to_toml
+
+    conf = tmp_path / "train.toml"
+    conf.write_text(config_to_toml(cfg()))
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "skyharvest.cli", "train", tiny_file, "--method", "model-aided", "--seed", "2",
+           "--real-episodes", "6", "--out", str(out), "--config", str(conf), "--json"]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, env=env)
+    ckpt = out / "checkpoint.pt"
+    deadline = time.time() + 120
+    while time.time() < deadline and not ckpt.exists():
+        time.sleep(0.05)
+    time.sleep(0.3)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert ckpt.exists() and not (out / "result.json").exists()
+    done = subprocess.run(cmd + ["--resume"], capture_output=True, text=True, env=env)
+    assert done.returncode == 0, done.stderr
+    resumed = json.loads(done.stdout)
+    whole = train(tiny6, "model-aided", 2, 6, cfg())
+    assert [c["score"] for c in resumed["curve"]] == [c["score"] for c in whole.curve]
+    assert [c["actions"] for c in resumed["curve"]] == [c["actions"] for c in whole.curve]
+    assert resumed["localization_error_m"] == whole.localization_error_m
