@@ -218,6 +218,8 @@ def _add_train(sub) -> None:
     p.add_argument("--json", action="store_true", help="print the result as one JSON object on stdout")
     p.add_argument("--plot", metavar="FILE.png", help="final trajectory with estimated vs true nodes (Fig. 2)")
     p.add_argument("--force", action="store_true", help="overwrite an existing --plot file")
+    p.add_argument("--tensorboard", action="store_true", help="also write TensorBoard scalars to OUT/tb "
+                   "(needs the tensorboard extra); OUT/events.jsonl is always written")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(run=_run_train)
 
@@ -233,7 +235,7 @@ def _run_train(args) -> int:
     cfg = load_train_config(args.config)
     scenario = load_scenario(args.scenario)
     result = train(scenario, args.method, args.seed, args.real_episodes, cfg, out=args.out, resume=args.resume,
-                   progress=not args.quiet)
+                   progress=not args.quiet, tensorboard=args.tensorboard)
     if args.plot or args.out:
         from .experiments.report import figure_trajectory
         from .plotting import save_figure
@@ -289,6 +291,7 @@ def _add_sweep(sub) -> None:
     p.add_argument("--jobs", type=int, default=1, metavar="J", help="parallel runs (local workers / Ray CPUs)")
     p.add_argument("--ray-address", metavar="ADDR", help="existing Ray cluster (default: start a local one)")
     p.add_argument("--config", metavar="FILE.toml", help="training settings (see `skyharvest config`)")
+    p.add_argument("--tensorboard", action="store_true", help="TensorBoard scalars per run in DIR/work/RUN/tb")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(run=_run_sweep)
 
@@ -300,7 +303,8 @@ def _run_sweep(args) -> int:
     cfg = load_train_config(args.config).to_dict()
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     counts = sweep(args.scenarios, methods, args.seeds, args.real_episodes, args.out, backend=args.backend,
-                   jobs=args.jobs, ray_address=args.ray_address, config=cfg, progress=not args.quiet)
+                   jobs=args.jobs, ray_address=args.ray_address, config=cfg, progress=not args.quiet,
+                   tensorboard=args.tensorboard)
     print(f"sweep {args.out}: {counts['total']} runs, {counts['skipped']} already finished, "
           f"{counts['ok']} ran, {counts['error']} failed")
     return 1 if counts["error"] else 0

@@ -19,9 +19,16 @@ def draw_city(ax, city, cmap: str = "Greys", colorbar: bool = True):
     """Buildings as rectangles shaded by height."""
     b = city.boxes
     rects = [Rectangle((x0, y0), x1 - x0, y1 - y0) for x0, y0, x1, y1, _ in b]
-    pc = PatchCollection(rects, cmap=cmap, edgecolor="none", alpha=0.85)
+    # The colour map's lightest quarter is cut so that 5 m roofs stay visible on white streets, while
+    # the colour bar still starts at 0 m.
+    import matplotlib as mpl
+    from matplotlib.colors import ListedColormap
+
+    base = mpl.colormaps[cmap]
+    pc = PatchCollection(rects, cmap=ListedColormap(base(np.linspace(0.26, 1.0, 256))), edgecolor="none",
+                         alpha=0.85)
     pc.set_array(b[:, 4])
-    pc.set_clim(-0.35 * max(city.max_height, 1.0), max(city.max_height, 1.0))  # 5 m roofs stay visible
+    pc.set_clim(0.0, max(city.max_height, 1.0))
     ax.add_collection(pc)
     lx, ly = city.size
     ax.set_xlim(0, lx)

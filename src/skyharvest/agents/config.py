@@ -152,6 +152,12 @@ def config_to_toml(cfg: TrainConfig) -> str:
         lines.append(f"\n[{section}]")
         sub = getattr(cfg, section)
         lines += [f"{f.name} = {val(getattr(sub, f.name))}" for f in fields(sub)]
-    lines.append("\n[learning]  # channel network and localization settings (learn/), defaults when empty")
-    lines += [f"{k} = {val(v)}" for k, v in cfg.learning.items()]
+    from ..learn.learner import learning_keys
+
+    lines.append("\n[learning]  # channel network (learn/channel_net.py), localization and PSO (learn/localize.py)")
+    for k, (section, default, _) in learning_keys().items():
+        if k in cfg.learning:
+            lines.append(f"{k} = {val(cfg.learning[k])}")
+        else:
+            lines.append(f"# {k} = {'<none>' if default is None else val(default)}  ({section})")
     return "\n".join(lines) + "\n"

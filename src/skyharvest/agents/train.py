@@ -37,6 +37,7 @@ from .evaluate import evaluate_actions, greedy_rollout, real_episodes_to
 from .features import ObsEncoder
 from .map_features import MapObsEncoder
 from .schedules import epsilon
+from .tracking import RunTracker
 from .simulate import train_in_world, update_from
 
 METHODS = ("model-aided", "dqn", "map-dqn", "model-aided-dp")
@@ -299,8 +300,12 @@ class RunResult:
 
 def train(scenario, method: str, seed: int, real_episodes: int, cfg: TrainConfig | None = None,
           out: str | Path | None = None, resume: bool = False, progress: bool = False,
-          stop_after: int | None = None) -> RunResult:
-    """Run (or resume) one training run; ``stop_after`` ends early after that many real episodes (tests)."""
+          stop_after: int | None = None, tensorboard: bool = False) -> RunResult:
+    """Run (or resume) one training run; ``stop_after`` ends early after that many real episodes (tests).
+
+    With ``out``, every real episode is checkpointed and logged to ``out/events.jsonl``; ``tensorboard``
+    adds scalars under ``out/tb``.
+    """
     cfg = cfg or TrainConfig()
     try:
         cfg.validate()
@@ -322,6 +327,7 @@ def train(scenario, method: str, seed: int, real_episodes: int, cfg: TrainConfig
     done, elapsed0 = 0, 0.0
     if resume and ckpt_path is not None and ckpt_path.exists():
         done, elapsed0 = _load_checkpoint(ckpt_path, runner, ctx, result, method, seed, real_episodes, cfg)
+    tracker = RunTracker(out, method, seed, tensorboard, first_episode=done + 1)
     bar = _progress(real_episodes, done, method, seed) if progress else None
     for e in range(done + 1, real_episodes + 1):
         runner.real_episode(e)
@@ -333,6 +339,7 @@ def train(scenario, method: str, seed: int, real_episodes: int, cfg: TrainConfig
         result.seconds = elapsed0 + time.perf_counter() - t_start
         if ckpt_path is not None:
             _save_checkpoint(ckpt_path, runner, ctx, result, e, real_episodes)
+        tracker.episode(result.curve, result.seconds)
         if bar is not None:
             bar.set_postfix(score=f"{ev.score:.3f}")
             bar.update(1)
@@ -340,6 +347,7 @@ def train(scenario, method: str, seed: int, real_episodes: int, cfg: TrainConfig
             break
     if bar is not None:
         bar.close()
+    tracker.close()
     result.seconds = elapsed0 + time.perf_counter() - t_start
     if out is not None and len(result.curve) == real_episodes:
         atomic_write_json(out / RESULT, result.to_json(), overwrite=True)

@@ -12,7 +12,8 @@ from ..errors import SkyharvestError
 from .sweep import RunSpec, run_one
 
 
-def run_ray(todo: list[RunSpec], out: Path, cfg: dict, jobs: int, address: str | None, progress: bool):
+def run_ray(todo: list[RunSpec], out: Path, cfg: dict, jobs: int, address: str | None, progress: bool,
+            tensorboard: bool = False):
     try:
         import ray
     except ImportError:
@@ -27,7 +28,7 @@ def run_ray(todo: list[RunSpec], out: Path, cfg: dict, jobs: int, address: str |
         except (ConnectionError, RuntimeError, ValueError) as exc:
             raise SkyharvestError(f"--ray-address {address}: cannot connect to Ray ({exc})") from None
     task = ray.remote(num_cpus=1)(run_one)
-    pending = [task.remote(r, str(Path(out).resolve()), cfg) for r in todo]
+    pending = [task.remote(r, str(Path(out).resolve()), cfg, tensorboard) for r in todo]
     results = []
     bar = tqdm(total=len(pending), desc="sweep (ray)", unit="run", disable=not progress)
     try:

@@ -78,7 +78,7 @@ def plan_runs(scenarios: list[str], methods: list[str], seeds: list[int], episod
     return runs
 
 
-def run_one(spec: RunSpec, out_dir: str, config: dict) -> dict:
+def run_one(spec: RunSpec, out_dir: str, config: dict, tensorboard: bool = False) -> dict:
     """One run in a worker: single-threaded torch and numba, result written atomically. Never raises."""
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     t0 = time.perf_counter()
@@ -97,7 +97,8 @@ def run_one(spec: RunSpec, out_dir: str, config: dict) -> dict:
         scenario = load_scenario(spec.scenario)
         cfg = TrainConfig.from_dict(config)
         work = Path(out_dir) / "work" / spec.run_id
-        result = train(scenario, spec.method, spec.seed, spec.real_episodes, cfg, out=work, resume=True)
+        result = train(scenario, spec.method, spec.seed, spec.real_episodes, cfg, out=work, resume=True,
+                       tensorboard=tensorboard)
         summary = {"status": "ok", "run_id": spec.run_id, "scenario_arg": spec.scenario, **result.to_json()}
         atomic_write_json(runs / f"{spec.run_id}.json", summary, overwrite=True)
         if err_path.exists():
@@ -136,7 +137,7 @@ def pending(out: Path, runs: list[RunSpec]) -> list[RunSpec]:
 
 def sweep(scenarios: list[str], methods: list[str], seeds: int | list[int], real_episodes: str | int,
           out: str | Path, backend: str = "local", jobs: int = 1, ray_address: str | None = None,
-          config: dict | None = None, progress: bool = True) -> dict:
+          config: dict | None = None, progress: bool = True, tensorboard: bool = False) -> dict:
     """Run every (scenario, method, seed) not yet finished in ``out``; returns counts by status."""
     from ..agents.config import TrainConfig
     from ..agents.train import METHODS
@@ -172,27 +173,27 @@ def sweep(scenarios: list[str], methods: list[str], seeds: int | list[int], real
     if not todo:
         return counts
     if backend == "local":
-        results = _run_local(todo, out, cfg, jobs, progress)
+        results = _run_local(todo, out, cfg, jobs, progress, tensorboard)
     else:
         from .ray_backend import run_ray
 
-        results = run_ray(todo, out, cfg, jobs, ray_address, progress)
+        results = run_ray(todo, out, cfg, jobs, ray_address, progress, tensorboard)
     for r in results:
         counts[r["status"]] += 1
     return counts
 
 
-def _run_local(todo: list[RunSpec], out: Path, cfg: dict, jobs: int, progress: bool):
+def _run_local(todo: list[RunSpec], out: Path, cfg: dict, jobs: int, progress: bool, tensorboard: bool = False):
     from joblib import Parallel, delayed
     from tqdm import tqdm
 
     bar = tqdm(total=len(todo), desc="sweep", unit="run", disable=not progress)
     results = []
     if jobs == 1:
-        gen = (run_one(r, str(out), cfg) for r in todo)
+        gen = (run_one(r, str(out), cfg, tensorboard) for r in todo)
     else:
         gen = Parallel(n_jobs=jobs, backend="loky", return_as="generator_unordered")(
-            delayed(run_one)(r, str(out), cfg) for r in todo)
+            delayed(run_one)(r, str(out), cfg, tensorboard) for r in todo)
     for res in gen:
         results.append(res)
         bar.set_postfix_str(f"{res['run_id']}: {res['status']}")

@@ -36,9 +36,10 @@ Design, each choice measured (``benchmarks/bench_localization.py`` reruns the co
   default is one.
 * Fine-tuned as the log grows (``WorldLearner``, ``warm_start``): the first fit starts from scratch; each
   later fit starts from the previous network *and its input/target normalisation* (so it starts from the
-  very function learned before) and runs at most ``warm_iter`` L-BFGS iterations. Inside the agents'
-  loop this cut the channel's time per real episode from ~2 s to a fraction of it at no measured
-  loss of RMSE (``benchmarks/bench_localization.py`` reports both). ``warm_start=False`` retrains from
+  very function learned before) and runs at most ``warm_iter`` L-BFGS iterations. On the 5-flight
+  benchmark logs the fifth fit took 0.37 s instead of 1.52 s, median RMSE 0.106 / 0.251 dB (LoS / NLoS)
+  against 0.132 / 0.259 from scratch, worst 0.424 / 0.546 against 0.198 / 0.441
+  (``benchmarks/bench_localization.py``). ``warm_start=False`` retrains from
   scratch each time, so the channel is a function of (log, seed) alone.
 * Deterministic for a seed: weights are initialised from a local ``torch.Generator``; the global torch RNG
   is seeded inside ``torch.random.fork_rng`` (so callers' RNG state is untouched) and training runs on
