@@ -1,6 +1,6 @@
 """Local sweep speed-up: the same sweep with 1 and with 2 joblib workers (issue 5 target: >= 1.7x).
 
-    .venv/bin/python benchmarks/sweep_speedup.py [--seeds 4] [--episodes 80] [--method dqn]
+    .venv/bin/python benchmarks/sweep_speedup.py [--seeds 6] [--episodes 150] [--method dqn]
 
 Both sweeps run the same (paper, method, seed) runs from scratch into fresh temporary directories, with
 nothing else of this benchmark running. Worker start-up (process spawn, imports, numba cache load) is
@@ -36,8 +36,8 @@ def timed_sweep(jobs: int, seeds: int, episodes: int, method: str) -> tuple[floa
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seeds", type=int, default=4)
-    ap.add_argument("--episodes", type=int, default=80)
+    ap.add_argument("--seeds", type=int, default=6)
+    ap.add_argument("--episodes", type=int, default=150)
     ap.add_argument("--method", default="dqn")
     ap.add_argument("--out", type=Path, default=HERE / "results" / "sweep_speedup.json")
     args = ap.parse_args(argv)

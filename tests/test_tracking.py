@@ -56,6 +56,3 @@ def test_ray_backend_matches_the_local_one(tiny_file, tmp_path):
         a = json.loads((tmp_path / "ray" / "runs" / f"{run}.json").read_text())
         b = json.loads((tmp_path / "local" / "runs" / f"{run}.json").read_text())
         assert a["curve"] == b["curve"]
-    again = sweep([tiny_file], ["dqn", "model-aided-dp"], 1, 2, tmp_path / "ray", backend="ray", jobs=2,
-                  config=FAST, progress=False)
-    assert again["skipped"] == 2

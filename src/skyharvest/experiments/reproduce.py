@@ -12,7 +12,7 @@ METHODS = ["model-aided", "model-aided-dp", "map-dqn", "dqn"]
 # Real episodes per method: enough for the baselines to converge on the paper scenario (measured), and
 # the model-aided methods' full budget.
 FULL = {"seeds": 10, "real_episodes": {"model-aided": 20, "model-aided-dp": 20, "map-dqn": 300, "dqn": 300}}
-QUICK = {"seeds": 3, "real_episodes": {"model-aided": 5, "model-aided-dp": 5, "map-dqn": 60, "dqn": 60}}
+QUICK = {"seeds": 3, "real_episodes": {"model-aided": 5, "model-aided-dp": 5, "map-dqn": 150, "dqn": 150}}
 
 
 def reproduce(out: str | Path, quick: bool = False, jobs: int = 2, backend: str = "local",
