@@ -149,3 +149,39 @@ def test_resume_after_sigkill_equals_the_unbroken_run(tiny_file, tiny6, tmp_path
     assert [c["score"] for c in resumed["curve"]] == [c["score"] for c in whole.curve]
     assert [c["actions"] for c in resumed["curve"]] == [c["actions"] for c in whole.curve]
     assert resumed["localization_error_m"] == whole.localization_error_m
+
+
+def test_train_cli_json_contract(tiny_file, tmp_path, capsys):
+    from skyharvest.agents.config import config_to_toml
+    from skyharvest.cli import main
+
+    conf = tmp_path / "c.toml"
+    conf.write_text(config_to_toml(cfg()))
+    out = tmp_path / "run"
+    assert main(["train", tiny_file, "--method", "model-aided-dp", "--seed", "1", "--real-episodes", "2",
+                 "--config", str(conf), "--out", str(out), "--json", "--quiet"]) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert {"method", "seed", "optimum", "real_episodes_to_95", "curve", "localization_error_m", "seconds"} <= set(d)
+    assert d["method"] == "model-aided-dp" and d["seed"] == 1 and len(d["curve"]) == 2
+    assert [c["real_episodes"] for c in d["curve"]] == [1, 2]
+    assert all({"score", "expected_data", "actions"} <= set(c) for c in d["curve"])
+    assert (out / "final.png").exists() and (out / "events.jsonl").exists()
+    before = (out / "result.json").read_text()
+    # an existing run directory is never overwritten without --resume
+    assert main(["train", tiny_file, "--method", "model-aided-dp", "--real-episodes", "2", "--out", str(out),
+                 "--quiet"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("skyharvest: error:") and len(err.splitlines()) == 1
+    assert (out / "result.json").read_text() == before
+
+
+@pytest.mark.parametrize("argv, text", [
+    (["--real-episodes", "0"], "real-episodes"),
+    (["--real-episodes", "2", "--resume"], "--resume needs --out"),
+])
+def test_train_cli_bad_input(tiny_file, capsys, argv, text):
+    from skyharvest.cli import main
+
+    assert main(["train", tiny_file, "--method", "dqn", "--quiet", *argv]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and text in err
