@@ -306,20 +306,13 @@ def bench_throughput(world, penalty: float, settings: dict, n_grad: int, e2e_ste
                          "env_steps_per_s": steps / dt, "grad_steps_per_s": grads / dt})
 
         env = make_sb3_env(ctx.world, ctx.penalty, ObsEncoder(ctx.world, ENCODING))
-        model = make_sb3_model(env, 100 + r, settings)
-        t = time.perf_counter()
-        model.learn(total_timesteps=e2e_steps)
-        dt = time.perf_counter() - t
-        steps, grads = int(model.num_timesteps), int(model._n_updates)
-        sb3_e2e.append({"seconds": dt, "env_steps": steps, "grad_steps": grads,
-                        "env_steps_per_s": steps / dt, "grad_steps_per_s": grads / dt})
-
-        model = make_sb3_model(env, 100 + r, settings, fused_adam=True)
-        t = time.perf_counter()
-        model.learn(total_timesteps=e2e_steps)
-        dt = time.perf_counter() - t
-        steps, grads = int(model.num_timesteps), int(model._n_updates)
-        sb3f_e2e.append({"seconds": dt, "env_steps": steps, "grad_steps": grads,
+        for fused, runs in ((False, sb3_e2e), (True, sb3f_e2e)):
+            model = make_sb3_model(env, 100 + r, settings, fused_adam=fused)
+            t = time.perf_counter()
+            model.learn(total_timesteps=e2e_steps)
+            dt = time.perf_counter() - t
+            steps, grads = int(model.num_timesteps), int(model._n_updates)
+            runs.append({"seconds": dt, "env_steps": steps, "grad_steps": grads,
                          "env_steps_per_s": steps / dt, "grad_steps_per_s": grads / dt})
         print(f"  (b) repeat {r}: ours {ours_e2e[-1]['env_steps_per_s']:,.0f} env steps/s, "
               f"SB3 {sb3_e2e[-1]['env_steps_per_s']:,.0f} env steps/s, "

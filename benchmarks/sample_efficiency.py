@@ -51,21 +51,19 @@ def solo_run(seed: int = 0, episodes: int = 20) -> dict:
 
 
 def summarise(runs: list[dict]) -> dict:
+    """The report's per-method summary (``summary_frame``), plus the per-seed counts and the score at 20."""
+    from skyharvest.experiments.report import summary_frame
+
     out = {}
-    for m in METHODS:
+    for row in summary_frame(runs).to_dict("records"):
+        m = row["method"]
         rs = [r for r in runs if r["method"] == m]
-        if not rs:
-            continue
-        horizon = max(len(r["curve"]) for r in rs)
-        to95 = np.array([np.inf if r["real_episodes_to_95"] is None else r["real_episodes_to_95"] for r in rs])
-        final = np.array([r["curve"][-1]["score"] for r in rs])
-        at20 = np.array([r["curve"][min(20, len(r["curve"])) - 1]["score"] for r in rs])
-        out[m] = {"runs": len(rs), "real_episodes": horizon, "seeds": sorted(r["seed"] for r in rs),
-                  "to95": [None if not np.isfinite(v) else int(v) for v in to95],
-                  "to95_median": float(np.median(to95)), "reached_95": int(np.isfinite(to95).sum()),
-                  "final_score_median": float(np.median(final)), "final_score_min": float(final.min()),
-                  "score_at_20_median": float(np.median(at20)),
-                  "seconds_median": float(np.median([r["seconds"] for r in rs]))}
+        at20 = [r["curve"][min(20, len(r["curve"])) - 1]["score"] for r in rs]
+        out[m] = {"runs": row["runs"], "real_episodes": row["real_episodes"], "seeds": sorted(r["seed"] for r in rs),
+                  "to95": [r["real_episodes_to_95"] for r in rs], "to95_median": row["to95_median"],
+                  "reached_95": row["reached_95"], "final_score_median": row["final_score_median"],
+                  "final_score_min": row["final_score_min"], "score_at_20_median": float(np.median(at20)),
+                  "seconds_median": row["seconds_median"]}
     return out
 
 

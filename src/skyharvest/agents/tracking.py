@@ -1,9 +1,10 @@
 """What a run reports as it goes: a structured log (``events.jsonl``) and optional TensorBoard scalars.
 
 ``events.jsonl`` holds one JSON object per real episode (``pandas.read_json(path, lines=True)`` reads
-it). It is rewritten atomically after every episode from the run's own curve, so after a kill and a
-resume it holds exactly the episodes of the result, never a duplicate. TensorBoard scalars (``tb/``,
-needs the ``tensorboard`` extra) are written with ``purge_step`` on resume for the same reason.
+it). It is rewritten atomically after every episode; on resume the rows of episodes after the
+checkpoint (flown before a kill, then flown again) are dropped first, so it holds exactly the episodes
+of the result, never a duplicate. TensorBoard scalars (``tb/``, needs the ``tensorboard`` extra) are
+written with ``purge_step`` on resume for the same reason.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ EVENTS = "events.jsonl"
 class RunTracker:
     def __init__(self, out: Path | None, method: str, seed: int, tensorboard: bool = False, first_episode: int = 1):
         self.out, self.method, self.seed = out, method, seed
+        self.rows = self._earlier_rows(first_episode) if out is not None else []
         self.writer = None
         if tensorboard:
             if out is None:
@@ -30,12 +32,28 @@ class RunTracker:
                 raise SkyharvestError("--tensorboard needs tensorboard: pip install 'skyharvest[tensorboard]'") from None
             self.writer = SummaryWriter(str(out / "tb"), purge_step=first_episode)
 
-    def episode(self, curve: list[dict], seconds: float) -> None:
-        entry = curve[-1]
+    def _earlier_rows(self, first_episode: int) -> list[str]:
+        """The logged rows of episodes before ``first_episode`` (a torn or foreign line is dropped)."""
+        path = self.out / EVENTS
+        if first_episode <= 1 or not path.exists():
+            return []
+        rows = []
+        for line in path.read_text().splitlines():
+            try:
+                if json.loads(line)["real_episodes"] < first_episode:
+                    rows.append(line)
+            except (json.JSONDecodeError, KeyError, TypeError):
+                continue
+        return rows
+
+    def episode(self, entry: dict, seconds: float) -> None:
+        """Log one real episode's curve entry and the run's wall-clock seconds so far."""
         if self.out is not None:
-            lines = [json.dumps(self._row(c)) for c in curve[:-1]]
-            lines.append(json.dumps({**self._row(entry), "seconds": seconds}))
-            atomic_write_text(self.out / EVENTS, self._merge(lines), overwrite=True)
+            self.rows.append(json.dumps({
+                "method": self.method, "seed": self.seed, "real_episodes": entry["real_episodes"],
+                "score": entry["score"], "expected_data": entry["expected_data"], "steps": len(entry["actions"]),
+                "localization_error_m": entry.get("localization_error_m"), "seconds": seconds}))
+            atomic_write_text(self.out / EVENTS, "\n".join(self.rows) + "\n", overwrite=True)
         if self.writer is not None:
             e = entry["real_episodes"]
             self.writer.add_scalar("score", entry["score"], e)
@@ -46,30 +64,6 @@ class RunTracker:
                 self.writer.add_scalar("localization_error_m/max", max(loc), e)
             self.writer.add_scalar("seconds", seconds, e)
             self.writer.flush()
-
-    def _row(self, c: dict) -> dict:
-        return {"method": self.method, "seed": self.seed, "real_episodes": c["real_episodes"], "score": c["score"],
-                "expected_data": c["expected_data"], "steps": len(c["actions"]),
-                "localization_error_m": c.get("localization_error_m")}
-
-    def _merge(self, lines: list[str]) -> str:
-        """Keep the wall-clock seconds already logged for earlier episodes."""
-        old = {}
-        path = self.out / EVENTS
-        if path.exists():
-            for line in path.read_text().splitlines():
-                try:
-                    d = json.loads(line)
-                    old[d["real_episodes"]] = d.get("seconds")
-                except (json.JSONDecodeError, KeyError, TypeError):
-                    continue
-        out = []
-        for line in lines:
-            d = json.loads(line)
-            if "seconds" not in d and old.get(d["real_episodes"]) is not None:
-                d["seconds"] = old[d["real_episodes"]]
-            out.append(json.dumps(d))
-        return "\n".join(out) + "\n"
 
     def close(self) -> None:
         if self.writer is not None:

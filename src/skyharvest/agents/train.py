@@ -37,8 +37,8 @@ from .evaluate import evaluate_actions, greedy_rollout, real_episodes_to
 from .features import ObsEncoder
 from .map_features import MapObsEncoder
 from .schedules import epsilon
-from .tracking import RunTracker
 from .simulate import train_in_world, update_from
+from .tracking import RunTracker
 
 METHODS = ("model-aided", "dqn", "map-dqn", "model-aided-dp")
 CHECKPOINT = "checkpoint.pt"
@@ -337,9 +337,11 @@ def train(scenario, method: str, seed: int, real_episodes: int, cfg: TrainConfig
         result.curve.append({"real_episodes": e, "score": ev.score, "expected_data": ev.expected_data,
                              "actions": ev.actions, "localization_error_m": result.localization_error_m})
         result.seconds = elapsed0 + time.perf_counter() - t_start
+        # The log row goes first: a checkpoint of episode e then always has its row, and a row without its
+        # checkpoint (killed in between) is dropped on resume and written again.
+        tracker.episode(result.curve[-1], result.seconds)
         if ckpt_path is not None:
             _save_checkpoint(ckpt_path, runner, ctx, result, e, real_episodes)
-        tracker.episode(result.curve, result.seconds)
         if bar is not None:
             bar.set_postfix(score=f"{ev.score:.3f}")
             bar.update(1)
