@@ -48,8 +48,9 @@ class VectorHarvest:
         """
         act = np.ones(self.n, bool) if active is None else np.asarray(active, dtype=bool)
         a = np.where(act, np.asarray(actions, dtype=int), HOVER)
-        ok = self.safety.safe[self.p, self.b, a] | ~act
-        a_exec = np.where(ok, a, self.safety.fallback[self.p])
+        ok, a_exec = self.shield(self.p, self.b, a)
+        ok |= ~act
+        a_exec = np.where(act, a_exec, HOVER)
         if self.reward == "expected":
             data = self.world.step_data[self.p, a_exec]
         else:
@@ -61,6 +62,26 @@ class VectorHarvest:
         self.p = self.world.lattice.neighbor[self.p, a_exec]
         self.b = self.b - np.where(act, COST_HALF[a_exec], 0)
         return self.obs(), reward, self.b == 0, a_exec, ~ok
+
+
+    def shield(self, p, b, a) -> tuple[np.ndarray, np.ndarray]:
+        """Whether each chosen action is safe, and the action flown (the safety controller's, where not)."""
+        ok = self.safety.safe[p, b, a]
+        return ok, np.where(ok, a, self.safety.fallback[p])
+
+    def expected_reward(self, p, b, a) -> np.ndarray:
+        """The reward of choosing a at (p, b) in this world with expected data: E[C] minus the penalty."""
+        ok, a_exec = self.shield(p, b, a)
+        return self.world.step_data[p, a_exec] - self.safety.penalty * ~ok
+
+    def decode(self, obs) -> tuple[np.ndarray, np.ndarray]:
+        """Lattice index and half-unit battery of observations (the inverse of ``obs``)."""
+        obs = np.asarray(obs)
+        lat = self.world.lattice
+        ij = np.rint((obs[:, :2].astype(np.float64) * np.asarray(self.world.city.size) - np.asarray(lat.start))
+                     / lat.step).astype(int)
+        b = np.rint(obs[:, 2].astype(np.float64) * self.world.battery_half).astype(int)
+        return lat.index_ij(ij[:, 0], ij[:, 1]), b
 
 
 def obs_of(obs_xy: np.ndarray, p, b, battery_half: int) -> np.ndarray:

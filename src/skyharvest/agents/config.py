@@ -24,10 +24,18 @@ class DQNConfig:
 
 @dataclass(frozen=True)
 class ModelAidedConfig:
-    sim_episodes: int = 150  # I, simulated episodes per real episode
+    sim_episodes: int = 150  # I, simulated episodes per real episode (sim_schedule = "fixed")
+    sim_schedule: str = "adaptive"  # "adaptive": train until the greedy flight is near the learned optimum
+    sim_min_episodes: int = 32  # adaptive: at least this many simulated episodes per real episode
+    sim_max_episodes: int = 2400  # adaptive: at most this many
+    sim_tolerance: float = 0.005  # adaptive: stop when greedy >= (1 - tolerance) x the learned world's optimum
     sim_parallel: int = 16  # simulated episodes stepped together (one gradient step per joint step)
     sim_reward: str = "expected"  # rewards in the learned world: its expected data, or sampled shadowing
+    relabel: bool = True  # recompute stored simulated rewards in each new learned world (expected rewards)
     first_flight: str = "greedy"  # Algorithm 1 flies the (untrained) greedy policy; or "random-safe"
+    exploration: str = "thompson"  # real flights while uncertain: plan a posterior-sampled world; or "none"
+    explore_uncertainty_m: float = 10.0  # explore while some node's posterior RMS distance exceeds this
+    explore_channel_db: float = 3.0  # ... or some class's curve is uncertain by more than this at 100 m
 
 
 @dataclass(frozen=True)
@@ -53,6 +61,13 @@ class TrainConfig:
             (0 <= d.eps_final <= d.eps_start <= 1, "dqn: needs 0 <= eps_final <= eps_start <= 1"),
             (d.kappa >= 0, "dqn.kappa: must be >= 0"), (d.updates_per_step >= 0, "dqn.updates_per_step: must be >= 0"),
             (m.sim_episodes >= 0, "model.sim_episodes: must be >= 0"), (m.sim_parallel >= 1, "model.sim_parallel: must be >= 1"),
+            (m.sim_schedule in ("adaptive", "fixed"), "model.sim_schedule: must be adaptive or fixed"),
+            (0 <= m.sim_min_episodes <= m.sim_max_episodes, "model: needs 0 <= sim_min_episodes <= sim_max_episodes"),
+            (0 <= m.sim_tolerance < 1, "model.sim_tolerance: must be in [0, 1)"),
+            (m.exploration in ("thompson", "none"), "model.exploration: must be thompson or none"),
+            (m.explore_uncertainty_m >= 0 and m.explore_channel_db >= 0,
+             "model: explore_uncertainty_m and explore_channel_db must be >= 0"),
+            (not (m.relabel and m.sim_reward == "sampled"), "model.relabel: needs sim_reward = expected"),
             (m.sim_reward in ("expected", "sampled"), "model.sim_reward: must be expected or sampled"),
             (m.first_flight in ("greedy", "random-safe"), "model.first_flight: must be greedy or random-safe"),
             (self.obs_encoding in ("raw", "onehot", "onehot-battery"), "obs_encoding: must be raw, onehot or onehot-battery"),

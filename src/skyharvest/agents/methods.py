@@ -20,7 +20,7 @@ import numpy as np
 
 from ..env import DataHarvestEnv
 from ..errors import SkyharvestError
-from ..planner import optimal_plan
+from ..planner import fly, optimal_plan
 from ..safety import SafetyController
 from ..vector_env import VectorHarvest
 from .buffers import ReplayBuffer
@@ -30,7 +30,7 @@ from .evaluate import greedy_rollout
 from .features import ObsEncoder
 from .map_features import MapObsEncoder
 from .schedules import epsilon
-from .simulate import train_in_world, update_from
+from .simulate import relabel, train_in_world, train_until_near_optimal, update_from
 
 METHODS = ("model-aided", "dqn", "map-dqn", "model-aided-dp")
 OBS_DIM = 3  # the environment's observation [x/Lx, y/Ly, b/b_max]
@@ -132,7 +132,16 @@ class StandardDQN(_DQNMethod):
 
 
 class _ModelAided:
-    """The learned world: the measurement log of every real flight and the learner that reads it."""
+    """The learned world: the measurement log of every real flight, the learner that reads it, and the
+    exploration of real flights while the learned world is uncertain.
+
+    Exploration (``model.exploration = "thompson"``, posterior sampling): while some unknown node's
+    position or some class's curve is uncertain (``explore_uncertainty_m``, ``explore_channel_db``), the
+    next real flight is the exact optimum of a world drawn from the learner's posterior. A plan on the
+    most likely world only ever measures where that world says the data are, so a wrong estimate off its
+    path is never corrected; a plan on a drawn world goes where the node might be, and the flight's
+    measurements settle it. The method is still scored by its own greedy policy (SPEC section 8).
+    """
 
     def _init_learning(self, ctx: RunContext) -> None:
         from ..learn.learner import WorldLearner
@@ -141,6 +150,9 @@ class _ModelAided:
         self.log = MeasurementLog.for_scenario(ctx.scenario)
         self.learner = WorldLearner(ctx.scenario, seed=ctx.seed, config=ctx.cfg.learning)
         self.learned_world = None
+        self.explore_plan: list[int] | None = None  # the next real flight, while exploring
+        self.explore_rng = np.random.default_rng([ctx.seed, 3])
+        self.info: dict = {}
 
     def _log_step(self, e: int):
         def on_step(obs, a, r, next_obs, term, info):
@@ -150,6 +162,21 @@ class _ModelAided:
 
     def _learn(self) -> None:
         self.learned_world = self.learner.update(self.log)
+
+    def _plan_exploration(self) -> None:
+        """After learning: the next real flight is a posterior sample's optimum while the world is uncertain."""
+        m = self.ctx.cfg.model
+        explore = m.exploration == "thompson" and self.learner.uncertain(m.explore_uncertainty_m, m.explore_channel_db)
+        self.explore_plan = (optimal_plan(self.learner.sample_world(self.explore_rng), self.ctx.safety).actions
+                             if explore else None)
+        self.info["uncertainty_m"] = self.learner.uncertainties
+
+    def _fly_plan(self, plan: list[int], on_step) -> None:
+        it = iter(plan)
+        self.ctx.fly_real(lambda o: next(it), on_step)
+
+    def episode_info(self) -> dict:
+        return dict(self.info)
 
     def estimated_positions(self):
         est = self.learner.estimates
@@ -164,7 +191,8 @@ class _ModelAided:
         return [float(x) for x in err]
 
     def _learning_state(self) -> dict:
-        return {"log": self.log.state_dict(), "learner": self.learner.state_dict()}
+        return {"log": self.log.state_dict(), "learner": self.learner.state_dict(), "explore_plan": self.explore_plan,
+                "explore_rng": self.explore_rng.bit_generator.state}
 
     def _load_learning_state(self, d: dict) -> None:
         from ..learn.log import MeasurementLog
@@ -172,10 +200,15 @@ class _ModelAided:
         self.log = MeasurementLog.from_state_dict(d["log"])
         self.learner.load_state_dict(d["learner"])
         self.learned_world = self.learner.world()
+        self.explore_plan = d["explore_plan"]
+        self.explore_rng.bit_generator.state = d["explore_rng"]
 
 
 class ModelAidedDQN(_ModelAided, _DQNMethod):
-    """Algorithm 1, line by line."""
+    """Algorithm 1, line by line; beyond it: exploring real flights while uncertain (``_ModelAided``), and
+    simulated training until the greedy flight is within ``sim_tolerance`` of the learned world's DP
+    optimum (``sim_schedule = "adaptive"``; the paper's fixed I is ``"fixed"``), on simulated transitions
+    whose rewards are recomputed in each new learned world (``relabel``)."""
 
     def __init__(self, ctx: RunContext):
         super().__init__(ctx, ObsEncoder(ctx.world, ctx.cfg.obs_encoding))
@@ -186,25 +219,42 @@ class ModelAidedDQN(_ModelAided, _DQNMethod):
     def real_episode(self, e: int) -> None:
         agent, m = self.agent, self.ctx.cfg.model
         self.t += 1  # line 5
-        # 1) Real-world experiment: the greedy policy, validated by the safety controller (lines 7-15).
+        # 1) Real-world experiment: the greedy policy, validated by the safety controller (lines 7-15), or
+        # an exploring flight while the learned world is uncertain.
         store, log = self._store(self.real_buffer), self._log_step(e)
 
         def on_step(*step):
             store(*step)
             log(*step)
 
-        if e == 1 and m.first_flight == "random-safe":
+        self.info = {"explored": self.explore_plan is not None}
+        if self.explore_plan is not None:
+            self._fly_plan(self.explore_plan, on_step)
+        elif e == 1 and m.first_flight == "random-safe":
             rng = np.random.default_rng([self.ctx.seed, 2])
-            choose = lambda o: rng.choice(np.flatnonzero(self.ctx.real_env.safe_action_mask()))  # noqa: E731
+            self.ctx.fly_real(lambda o: rng.choice(np.flatnonzero(self.ctx.real_env.safe_action_mask())), on_step)
         else:
-            choose = lambda o: agent.greedy(self.encoder(o)[None])[0]  # noqa: E731
-        self.ctx.fly_real(choose, on_step)
+            self.ctx.fly_real(lambda o: agent.greedy(self.encoder(o)[None])[0], on_step)
         # 2) Learning the environment: channel and localization (lines 16-18).
         self._learn()
         # 3) Simulated-world experiments with epsilon-greedy exploration (lines 19-38).
         vec = VectorHarvest(self.learned_world, m.sim_parallel, self.ctx.penalty, m.sim_reward, self.sim_rng)
-        self.t = train_in_world(agent, vec, m.sim_episodes, self.sim_buffer, [self.real_buffer], self.t,
-                                self.encoder)
+        if m.relabel:
+            relabel(self.sim_buffer, vec)
+        if m.sim_schedule == "fixed":
+            self.t = train_in_world(agent, vec, m.sim_episodes, self.sim_buffer, [self.real_buffer], self.t,
+                                    self.encoder)
+            sims = m.sim_episodes
+        else:
+            world = self.learned_world
+            optimum = optimal_plan(world, vec.safety).expected_data
+            value = lambda: fly(world, greedy_rollout(  # noqa: E731
+                lambda o: agent.greedy(self.encoder(o)), world, vec.safety), vec.safety).expected_data
+            self.t, sims = train_until_near_optimal(agent, vec, self.sim_buffer, [self.real_buffer], self.t,
+                                                    self.encoder, value, optimum, m.sim_min_episodes,
+                                                    m.sim_max_episodes, m.sim_tolerance)
+        self.info["sim_episodes"] = int(sims)
+        self._plan_exploration()
 
     def evaluation_actions(self) -> list[int]:
         return self.greedy_chosen()
@@ -221,7 +271,8 @@ class ModelAidedDQN(_ModelAided, _DQNMethod):
 
 
 class ModelAidedPlanning(_ModelAided):
-    """Fly, learn the world, plan its exact optimum by DP, fly that plan next (first flight: random safe)."""
+    """Fly, learn the world, plan its exact optimum by DP; the next flight is that plan, or while the world
+    is uncertain a posterior sample's plan (first flight: random safe). Scored by the learned world's plan."""
 
     def __init__(self, ctx: RunContext):
         self.ctx = ctx
@@ -230,14 +281,15 @@ class ModelAidedPlanning(_ModelAided):
         self.rng = np.random.default_rng([ctx.seed, 2])
 
     def real_episode(self, e: int) -> None:
+        self.info = {"explored": self.explore_plan is not None}
         if self.plan is None:
-            choose = lambda o: self.rng.choice(np.flatnonzero(self.ctx.real_env.safe_action_mask()))  # noqa: E731
+            self.ctx.fly_real(lambda o: self.rng.choice(np.flatnonzero(self.ctx.real_env.safe_action_mask())),
+                              self._log_step(e))
         else:
-            it = iter(self.plan)
-            choose = lambda o: next(it)  # noqa: E731
-        self.ctx.fly_real(choose, self._log_step(e))
+            self._fly_plan(self.explore_plan if self.explore_plan is not None else self.plan, self._log_step(e))
         self._learn()
         self.plan = optimal_plan(self.learned_world, self.ctx.safety).actions
+        self._plan_exploration()
 
     def evaluation_actions(self) -> list[int]:
         return list(self.plan)

@@ -20,6 +20,32 @@ def update_from(agent: DQNAgent, buffers: list[ReplayBuffer], encode) -> float:
     return agent.update((encode(obs), action, reward, encode(next_obs), terminal))
 
 
+def relabel(buffer: ReplayBuffer, vec: VectorHarvest) -> None:
+    """Recompute every stored simulated reward in ``vec``'s world: rewards with expected data are a pure
+    function of (state, chosen action) there, so transitions from earlier learned worlds stay usable."""
+    n = len(buffer)
+    if n:
+        p, b = vec.decode(buffer.obs[:n])
+        buffer.reward[:n] = vec.expected_reward(p, b, buffer.action[:n])
+
+
+def train_until_near_optimal(agent: DQNAgent, vec: VectorHarvest, sim_buffer: ReplayBuffer,
+                             extra_buffers: list[ReplayBuffer], t0: int, encode, greedy_value, optimum: float,
+                             min_episodes: int, max_episodes: int, tolerance: float) -> tuple[int, int]:
+    """Simulated training in batches of ``vec.n`` episodes until the greedy flight's value in the world
+    (``greedy_value()``) is within ``tolerance`` of its optimum, between ``min_episodes`` and
+    ``max_episodes``. Returns the new t and the simulated episodes run."""
+    t, done = t0, 0
+    target = (1.0 - tolerance) * optimum
+    while done < max_episodes:
+        if done >= min_episodes and greedy_value() >= target:
+            break
+        n = min(vec.n, max_episodes - done)
+        t = train_in_world(agent, vec, n, sim_buffer, extra_buffers, t, encode)
+        done += n
+    return t, done
+
+
 def train_in_world(agent: DQNAgent, vec: VectorHarvest, episodes: int, sim_buffer: ReplayBuffer,
                    extra_buffers: list[ReplayBuffer], t0: int, encode) -> int:
     """Run ``episodes`` simulated episodes, ``vec.n`` at a time, training after every joint step.

@@ -85,8 +85,9 @@ def train(scenario, method: str, seed: int, real_episodes: int, cfg: TrainConfig
         ev = evaluate_actions(ctx.world, ctx.safety, runner.evaluation_actions(), ctx.optimum)
         result.localization_error_m = runner.localization_error()
         result.estimated_positions = runner.estimated_positions()
+        extra = runner.episode_info() if hasattr(runner, "episode_info") else {}
         result.curve.append({"real_episodes": e, "score": ev.score, "expected_data": ev.expected_data,
-                             "actions": ev.actions, "localization_error_m": result.localization_error_m})
+                             "actions": ev.actions, "localization_error_m": result.localization_error_m, **extra})
         result.seconds = elapsed0 + time.perf_counter() - t_start
         # The log row goes first: a checkpoint of episode e then always has its row, and a row without its
         # checkpoint (killed in between) is dropped on resume and written again.

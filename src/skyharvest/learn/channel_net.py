@@ -1,7 +1,8 @@
 """The learned radio channel psi_theta (paper eq. 14-17): a small network from link geometry to mean gain.
 
 Input [d, phi, w] (3D distance, elevation phi = arcsin(ground / d), LoS flag w), hidden layers 60 tanh then
-30 relu (configurable), output the mean gain in dB. It is trained on the anchors' measurements only, each
+30 relu (configurable), output the mean gain in dB. It is trained on measurements of nodes at known
+positions (the anchors; in the joint learner also unknown nodes once confidently placed, ``joint``), each
 classified LoS / NLoS by the 3D map (exact ``LosIndex`` geometry), by the paper's negative log-likelihood
 
     L = log(sigma_LoS^2 / sigma_NLoS^2) sum w  +  sum w (g - psi)^2 / sigma_LoS^2  +  sum (1 - w) (g - psi)^2 / sigma_NLoS^2
@@ -24,7 +25,7 @@ Design, each choice measured (``benchmarks/bench_localization.py`` reruns the co
   every distance a map link can have, per class. This is the smoothing-spline prior: where there are
   measurements they dominate; beyond them the curve continues straight in log-distance instead of
   bending at random (the unpenalised network's whole-map RMSE swings between 0.2 and 3 dB with the
-  flight seed). It is the only prior added to the paper's likelihood.
+  flight seed).
 * Full-batch L-BFGS (strong-Wolfe line search) in float64 on unique-input statistics (a sum of squares
   over the rows with one input is ss + n (mean - psi)^2, so loss and gradient equal those over the raw
   rows up to a constant). L-BFGS is restarted with a fresh history when its line search stalls at a relu
@@ -45,14 +46,15 @@ Design, each choice measured (``benchmarks/bench_localization.py`` reruns the co
   is seeded inside ``torch.random.fork_rng`` (so callers' RNG state is untouched) and training runs on
   one thread (``threads``), restored afterwards. Two threads were measured 10x slower on the shared
   2-core machine.
-* Fallback: if the anchors have measurements of one class only, the network is fitted to that class and
-  used for both (``shared_class``); the localization likelihood then still separates the classes by their
-  known sigmas. No anchor measurement at all is a ``LearningError``.
+* Physically sane where the data are silent (on the same collocation points, both classes): the gain may
+  not grow with distance (``monotone``: squared positive slopes penalised), NLoS may not lie above LoS
+  (``ordering``), and each class is pulled towards a weak prior line (``priors.ChannelPrior``, with the
+  precision of its stated level spread: one 10-15 dB "measurement" in all). Where a class has data these
+  terms are negligible; where it has none (an anchor that only ever sees the UAV in NLoS) they define its
+  curve until the joint learner brings the unknown nodes' own measurements of that class. No measurement
+  at all is a ``LearningError``.
 
-Speed trick for PSO: the UAV altitude and the node height are fixed, so d and phi are functions of the
-ground distance alone; ``LearnedChannel.table`` evaluates the network once per class on a fine uniform
-ground-distance grid (0.05 m by default) and ``GainTable`` interpolates linearly, exact at the grid
-points and within ~1e-4 dB between them (tested), at a tiny fraction of a network call's cost.
+The network is never called inside the localization search: see ``gain_table``.
 """
 
 from __future__ import annotations
@@ -68,6 +70,9 @@ import torch
 
 from ..channel import link_geometry
 from ..errors import LearningError
+from .channel_data import TrainingSet, anchor_training_set  # noqa: F401 (anchor_training_set re-exported)
+from .gain_table import GainTable
+from .priors import X0, ChannelPrior
 
 _ACTIVATIONS = {"tanh": torch.nn.Tanh, "relu": torch.nn.ReLU, "sigmoid": torch.nn.Sigmoid, "elu": torch.nn.ELU}
 
@@ -95,6 +100,10 @@ class ChannelNetConfig:
     warm_start: bool = True  # later fits (WorldLearner) start from the previous network
     warm_iter: int = 150  # L-BFGS iterations of a warm-started fit
     roughness: float = 1e-2  # penalty on d^2 psi / d(log d)^2 over the scenario's distance extent
+    monotone: float = 10.0  # penalty on a gain that grows with distance
+    ordering: float = 10.0  # penalty on NLoS above LoS
+    line: bool = True  # psi = per-class log-distance line (Gaussian prior) + network residual; False: network only
+    residual: float = 1e-3  # penalty on the residual's size on the collocation points (line = True)
     collocation: int = 64  # points per class on which the roughness is measured
     seed: int = 0
     threads: int = 1
@@ -110,65 +119,8 @@ class ChannelNetConfig:
             raise ValueError("optimizer must be 'lbfgs' or 'adam'")
         if min(self.max_iter, self.threads, self.inits, self.history, self.warm_iter) < 1:
             raise ValueError("max_iter, warm_iter, threads, inits and history must be >= 1")
-        if self.roughness < 0 or self.collocation < 3:
-            raise ValueError("roughness must be >= 0 and collocation >= 3")
-
-
-@dataclass
-class TrainingSet:
-    """Anchor measurements reduced to unique (point, node) cells: geometry, class and Gaussian statistics."""
-
-    distance: np.ndarray  # (R,) 3D distance
-    elevation: np.ndarray  # (R,) phi
-    los: np.ndarray  # (R,) bool, from the 3D map
-    mean: np.ndarray  # (R,) mean measured gain at the cell
-    count: np.ndarray  # (R,) measurements at the cell
-    ss: np.ndarray  # (R,) sum of squared deviations from the mean
-    extent: tuple[float, float, float] | None = None  # (d_min, d_max, height): where the channel is queried
-
-    @property
-    def n_measurements(self) -> int:
-        return int(self.count.sum())
-
-    def merged(self) -> "TrainingSet":
-        """Cells with the same network input (d, phi, w) pooled into one: the loss is unchanged, rows fewer."""
-        keep = self.count > 0
-        key = np.column_stack([self.distance[keep], self.elevation[keep], self.los[keep]])
-        uniq, inv = np.unique(key, axis=0, return_inverse=True)
-        inv = inv.reshape(-1)
-        n_i, m_i, ss_i = self.count[keep], self.mean[keep], self.ss[keep]
-        n = np.bincount(inv, weights=n_i)
-        mean = np.bincount(inv, weights=n_i * m_i) / n
-        ss = np.bincount(inv, weights=ss_i + n_i * (m_i - mean[inv]) ** 2)
-        return TrainingSet(uniq[:, 0], uniq[:, 1], uniq[:, 2].astype(bool), mean, n, ss, self.extent)
-
-    @classmethod
-    def from_measurements(cls, distance, elevation, los, gain_db) -> "TrainingSet":
-        """One cell per measurement (count 1), e.g. for synthetic data."""
-        g = np.asarray(gain_db, dtype=float).reshape(-1)
-        return cls(np.asarray(distance, float).reshape(-1), np.asarray(elevation, float).reshape(-1),
-                   np.asarray(los, bool).reshape(-1), g, np.ones_like(g), np.zeros_like(g))
-
-
-def anchor_training_set(log, scenario) -> TrainingSet:
-    """The anchors' measurements with their LoS flags from the 3D map (exact geometry)."""
-    anchors = np.flatnonzero(scenario.known)
-    points, count, mean, ss = log.point_statistics(anchors)
-    if count.sum() == 0:
-        raise LearningError("no measurement of any anchor node: fly at least one step before learning")
-    uav = np.column_stack([points, np.full(len(points), scenario.uav.altitude)])
-    nodes = np.column_stack([scenario.nodes_xy[anchors], np.full(len(anchors), scenario.node_height)])
-    los = scenario.los_index.los_matrix(uav, nodes)  # (U, A)
-    d, phi = link_geometry(uav[:, None, :], nodes[None, :, :])
-    have = count > 0
-    return TrainingSet(d[have], phi[have], los[have], mean[have], count[have], ss[have], query_extent(scenario))
-
-
-def query_extent(scenario) -> tuple[float, float, float]:
-    """(d_min, d_max, height) of every UAV-node link over the map at the scenario's altitude."""
-    h = float(scenario.uav.altitude - scenario.node_height)
-    lx, ly = scenario.city.size
-    return h, float(math.sqrt(lx**2 + ly**2 + h**2)), h
+        if min(self.roughness, self.monotone, self.ordering, self.residual) < 0 or self.collocation < 3:
+            raise ValueError("roughness, monotone, ordering and residual must be >= 0 and collocation >= 3")
 
 
 class _Net(torch.nn.Module):
@@ -184,9 +136,17 @@ class _Net(torch.nn.Module):
         _init_linear(out, "linear", generator)
         layers.append(out)
         self.body = torch.nn.Sequential(*layers)
+        # Per class (row 0 NLoS, 1 LoS): level at 100 m and slope per decade, in normalised target units.
+        self.line = torch.nn.Parameter(torch.zeros(2, 2, dtype=torch.float64), requires_grad=config.line)
+
+    def residual(self, x):
+        return self.body(x[..., :3]).squeeze(-1)
 
     def forward(self, x):
-        return self.body(x).squeeze(-1)
+        """x (..., 4): standardised distance feature and phi, the LoS flag, log10(d) - 2."""
+        w = x[..., 2:3]
+        c = w * self.line[1] + (1.0 - w) * self.line[0]
+        return self.residual(x) + c[..., 0] + c[..., 1] * x[..., 3]
 
 
 def _init_linear(lin: torch.nn.Linear, act: str, generator: torch.Generator) -> None:
@@ -219,39 +179,6 @@ def _torch_session(seed: int, threads: int):
 
 
 @dataclass
-class GainTable:
-    """Learned mean gain per class on a uniform ground-distance grid, linearly interpolated.
-
-    Valid for one height difference (UAV altitude minus node height). ``values[0]`` is NLoS, ``values[1]``
-    LoS; ground distances beyond the grid are clamped to its ends.
-    """
-
-    step: float
-    values: np.ndarray  # (2, n)
-    height: float
-
-    @property
-    def max_ground(self) -> float:
-        return self.step * (self.values.shape[1] - 1)
-
-    def _locate(self, ground):
-        x = np.clip(np.asarray(ground, dtype=float) / self.step, 0.0, self.values.shape[1] - 1.0)
-        i = np.minimum(x.astype(np.int64), self.values.shape[1] - 2)
-        return i, x - i
-
-    def both(self, ground) -> tuple[np.ndarray, np.ndarray]:
-        """(psi_NLoS, psi_LoS) at ground distances (any shape), sharing the index computation."""
-        i, t = self._locate(ground)
-        v0, v1 = self.values[:, i], self.values[:, i + 1]
-        out = v0 + t * (v1 - v0)
-        return out[0], out[1]
-
-    def __call__(self, ground, los) -> np.ndarray:
-        nlos, los_v = self.both(ground)
-        return np.where(np.asarray(los, dtype=bool), los_v, nlos)
-
-
-@dataclass
 class LearnedChannel:
     """psi_theta* as a ``Channel``: mean gain from (d, phi, LoS) in numpy; the known sigmas for shadowing."""
 
@@ -263,14 +190,13 @@ class LearnedChannel:
     target_scale: float
     sigma_los: float
     sigma_nlos: float
-    shared_class: bool | None = None  # None: both classes learned; else the only class the anchors had
     info: dict = field(default_factory=dict)
 
     def _features(self, distance, elevation, los) -> np.ndarray:
         d = np.asarray(distance, dtype=float)
         f0 = np.log10(d) if self.config.distance_feature == "log" else d
-        w = np.asarray(los, dtype=float) if self.shared_class is None else np.full(d.shape, float(self.shared_class))
-        x = np.stack(np.broadcast_arrays(f0, np.asarray(elevation, dtype=float), w), axis=-1)
+        w = np.asarray(los, dtype=float)
+        x = np.stack(np.broadcast_arrays(f0, np.asarray(elevation, dtype=float), w, np.log10(d) - X0), axis=-1)
         x[..., :2] = (x[..., :2] - self.feature_mean) / self.feature_scale
         return x
 
@@ -278,7 +204,7 @@ class LearnedChannel:
         x = self._features(distance, elevation, los)
         shape = x.shape[:-1]
         with torch.no_grad():
-            y = self.net(torch.from_numpy(np.ascontiguousarray(x.reshape(-1, 3)))).numpy()
+            y = self.net(torch.from_numpy(np.ascontiguousarray(x.reshape(-1, 4)))).numpy()
         return (self.target_mean + self.target_scale * y).reshape(shape)
 
     def sigma_db(self, los) -> np.ndarray:
@@ -291,8 +217,7 @@ class LearnedChannel:
                 "feature_mean": np.asarray(self.feature_mean, dtype=float).copy(),
                 "feature_scale": np.asarray(self.feature_scale, dtype=float).copy(),
                 "target_mean": float(self.target_mean), "target_scale": float(self.target_scale),
-                "sigma_los": self.sigma_los, "sigma_nlos": self.sigma_nlos, "shared_class": self.shared_class,
-                "info": dict(self.info)}
+                "sigma_los": self.sigma_los, "sigma_nlos": self.sigma_nlos, "info": dict(self.info)}
 
     @classmethod
     def from_state_dict(cls, d: dict) -> "LearnedChannel":
@@ -303,7 +228,7 @@ class LearnedChannel:
         net.load_state_dict({k: torch.as_tensor(np.asarray(v)) for k, v in d["net"].items()})
         return cls(net.eval(), config, np.asarray(d["feature_mean"], dtype=float),
                    np.asarray(d["feature_scale"], dtype=float), float(d["target_mean"]), float(d["target_scale"]),
-                   float(d["sigma_los"]), float(d["sigma_nlos"]), d["shared_class"], dict(d.get("info", {})))
+                   float(d["sigma_los"]), float(d["sigma_nlos"]), dict(d.get("info", {})))
 
     def table(self, height: float, max_ground: float, step: float = 0.05) -> GainTable:
         """Tabulate both classes for a fixed height difference on ground distances [0, max_ground]."""
@@ -312,25 +237,25 @@ class LearnedChannel:
         uav = np.column_stack([ground, np.zeros(n), np.full(n, float(height))])
         d, phi = link_geometry(uav, np.zeros(3))
         values = np.stack([self.mean_gain_db(d, phi, np.zeros(n, bool)), self.mean_gain_db(d, phi, np.ones(n, bool))])
-        return GainTable(step, values, float(height))
+        return GainTable(step, values, float(height), np.log10(d))
 
 
 def train_channel(data: TrainingSet, sigma_los: float, sigma_nlos: float,
-                  config: ChannelNetConfig = ChannelNetConfig(), init: "LearnedChannel | None" = None) -> LearnedChannel:
-    """Fit psi_theta to classified anchor measurements by the sigma-weighted squared error (eq. 16-17).
+                  config: ChannelNetConfig = ChannelNetConfig(), init: "LearnedChannel | None" = None,
+                  prior: ChannelPrior = ChannelPrior()) -> LearnedChannel:
+    """Fit psi_theta to classified measurements by the sigma-weighted squared error (eq. 16-17).
 
     ``config.inits`` networks are trained from different seeded initialisations and the one with the
     lowest training objective is kept. ``init``: fine-tune that channel instead (its weights and
-    normalisation, ``config.warm_iter`` iterations), when it has the same architecture and classes.
+    normalisation, ``config.warm_iter`` iterations), when it has the same architecture.
     """
     t0 = time.perf_counter()
     data = data.merged()
     if not data.count.sum() > 0:
-        raise LearningError("no anchor measurement to learn the channel from")
+        raise LearningError("no measurement to learn the channel from")
     d, phi, w, m, n = data.distance, data.elevation, data.los, data.mean, data.count
     if not (np.isfinite(d).all() and np.isfinite(phi).all() and np.isfinite(m).all() and (d > 0).all()):
-        raise LearningError("anchor measurements must have finite gains and positive distances")
-    shared = bool(w[0]) if (w.all() or not w.any()) else None  # one class only: documented fallback
+        raise LearningError("measurements must have finite gains and positive distances")
     f0 = np.log10(d) if config.distance_feature == "log" else d
     feats = np.column_stack([f0, phi])
     wts = n / np.where(w, sigma_los**2, sigma_nlos**2)
@@ -340,32 +265,38 @@ def train_channel(data: TrainingSet, sigma_los: float, sigma_nlos: float,
     tmean = float(np.average(m, weights=wts))
     tscale = float(np.sqrt(np.average((m - tmean) ** 2, weights=wts)))
     tscale = tscale if tscale > 1e-9 * max(abs(tmean), 1.0) else 1.0
-    warm = init is not None and init.shared_class == shared and all(
-        getattr(init.config, k) == getattr(config, k) for k in ("hidden", "activations", "distance_feature"))
+    warm = init is not None and all(
+        getattr(init.config, k) == getattr(config, k) for k in ("hidden", "activations", "distance_feature", "line"))
     if warm:
         fmean, fscale = np.asarray(init.feature_mean, dtype=float), np.asarray(init.feature_scale, dtype=float)
         tmean, tscale = float(init.target_mean), float(init.target_scale)
-    wflag = w.astype(float) if shared is None else np.full(len(w), float(shared))
-    x = torch.from_numpy(np.column_stack([(feats - fmean) / fscale, wflag]))
+    x = torch.from_numpy(np.column_stack([(feats - fmean) / fscale, w.astype(float), np.log10(d) - X0]))
     y = torch.from_numpy((m - tmean) / tscale)
-    wt = torch.from_numpy(wts / wts.sum())
-    rough = None
-    if config.roughness > 0:
-        # Collocation points along the scenario's own link geometry (log-spaced distances over the extent
-        # where the channel will be queried), one row per class.
-        dmin, dmax, height = data.extent if data.extent is not None else (float(d.min()), float(d.max()), None)
-        dc = np.geomspace(dmin, dmax, config.collocation)
-        if height is not None:
-            phic = np.arccos(np.clip(height / dc, -1.0, 1.0))
-        else:
-            order = np.argsort(d)
-            phic = np.interp(dc, d[order], phi[order])
-        f0c = np.log10(dc) if config.distance_feature == "log" else dc
-        fc = (np.column_stack([f0c, phic]) - fmean) / fscale
-        classes = [shared] if shared is not None else [False, True]
-        xc = torch.from_numpy(np.concatenate([np.column_stack([fc, np.full(len(dc), float(c))]) for c in classes]))
-        dz = np.diff(fc[:, 0])
-        rough = (xc, len(classes), torch.from_numpy(dz[1:]), torch.from_numpy(dz[:-1]))
+    total = wts.sum()
+    wt = torch.from_numpy(wts / total)
+    # Collocation points along the scenario's own link geometry (log-spaced distances over the extent where
+    # the channel will be queried), NLoS row then LoS row: the penalties are measured there.
+    dmin, dmax, height = data.extent if data.extent is not None else (float(d.min()), float(d.max()), None)
+    dc = np.geomspace(dmin, dmax, config.collocation)
+    if height is not None:
+        phic = np.arccos(np.clip(height / dc, -1.0, 1.0))
+    else:
+        order = np.argsort(d)
+        phic = np.interp(dc, d[order], phi[order])
+    f0c = np.log10(dc) if config.distance_feature == "log" else dc
+    fc = (np.column_stack([f0c, phic]) - fmean) / fscale
+    xc = torch.from_numpy(np.concatenate([np.column_stack([fc, np.full(len(dc), float(c)), np.log10(dc) - X0])
+                                          for c in (0, 1)]))
+    dz = np.diff(fc[:, 0])
+    # The lines' Gaussian prior in normalised units: level (g100 - tmean) / tscale, slope s / tscale; its
+    # -2 log density divided by total * tscale^2, as the data term is.
+    pmean = np.array([[(prior.line(c)[0] - tmean) / tscale, prior.line(c)[1] / tscale] for c in (False, True)])
+    psd = np.array([[prior.nlos_gain_100m_sd, prior.nlos_slope_db], [prior.los_gain_100m_sd, prior.los_slope_sd]])
+    psd[0, 1] = prior.nlos_slope_sd
+    pprec = 1.0 / (np.square(psd / tscale) * total)
+    colloc = _Collocation(xc, torch.from_numpy(dz[1:]), torch.from_numpy(dz[:-1]), torch.from_numpy(dz),
+                          torch.from_numpy(pmean), torch.from_numpy(pprec))
+    line0 = _line_fit(x.numpy(), y.numpy(), wts * tscale**2, pmean, pprec * total * tscale**2) if config.line else None
 
     best_net, best_loss, iters_total = None, math.inf, 0
     with _torch_session(config.seed, config.threads):
@@ -374,7 +305,10 @@ def train_channel(data: TrainingSet, sigma_los: float, sigma_nlos: float,
             net = _Net(config, torch.Generator().manual_seed(seed))
             if warm:
                 net.load_state_dict(init.net.state_dict())
-            loss_fn = _objective(net, x, y, wt, config.roughness, rough)
+            elif line0 is not None:
+                with torch.no_grad():
+                    net.line.copy_(torch.from_numpy(line0))
+            loss_fn = _objective(net, x, y, wt, config, colloc)
             iters_total += _optimise(net, loss_fn, dataclasses.replace(config, max_iter=config.warm_iter) if warm
                                      else config)
             with torch.no_grad():
@@ -383,8 +317,7 @@ def train_channel(data: TrainingSet, sigma_los: float, sigma_nlos: float,
                 best_net, best_loss = net, final
     if best_net is None:
         raise LearningError("channel training diverged (non-finite loss)")
-    ch = LearnedChannel(best_net.eval(), config, fmean, fscale, tmean, tscale, float(sigma_los), float(sigma_nlos),
-                        shared)
+    ch = LearnedChannel(best_net.eval(), config, fmean, fscale, tmean, tscale, float(sigma_los), float(sigma_nlos))
     # Full eq. 16 over the raw measurements: the constant terms (log ratio, within-cell scatter) added back.
     psi = ch.mean_gain_db(d, phi, w)
     sig2 = np.where(w, sigma_los**2, sigma_nlos**2)
@@ -392,23 +325,51 @@ def train_channel(data: TrainingSet, sigma_los: float, sigma_nlos: float,
     ch.info = {"nll": nll, "objective": best_loss, "fit_rmse_db": float(np.sqrt((n * (m - psi) ** 2).sum() / n.sum())),
                "iterations": iters_total, "seconds": time.perf_counter() - t0, "rows": int(len(m)),
                "measurements": int(n.sum()), "los_measurements": int(n[w].sum()),
-               "nlos_measurements": int(n[~w].sum()), "shared_class": shared, "warm_start": bool(warm)}
+               "nlos_measurements": int(n[~w].sum()), "warm_start": bool(warm)}
     return ch
 
 
-def _objective(net, x, y, wt, roughness: float, rough):
-    """Normalised weighted squared error (eq. 16 without its constants) plus the roughness penalty."""
+def _line_fit(x: np.ndarray, y: np.ndarray, weight: np.ndarray, pmean: np.ndarray, pprec: np.ndarray) -> np.ndarray:
+    """Posterior-mean line per class (Bayesian linear regression of y on log10(d) - 2): the start of the fit."""
+    out = np.zeros((2, 2))
+    for c in (0, 1):
+        m = x[:, 2] == c
+        X = np.column_stack([np.ones(int(m.sum())), x[m, 3]])
+        A = (X * weight[m, None]).T @ X + np.diag(pprec[c])
+        out[c] = np.linalg.solve(A, (X * weight[m, None]).T @ y[m] + pprec[c] * pmean[c])
+    return out
+
+
+@dataclass(frozen=True)
+class _Collocation:
+    x: torch.Tensor  # (2 * C, 4): NLoS rows then LoS rows
+    h1: torch.Tensor  # (C - 2,) spacing ahead of each interior point
+    h0: torch.Tensor  # (C - 2,) spacing behind
+    h: torch.Tensor  # (C - 1,)
+    line_mean: torch.Tensor  # (2, 2) prior mean of the lines, normalised
+    line_prec: torch.Tensor  # (2, 2) prior precision of each line parameter, in loss units
+
+
+def _objective(net, x, y, wt, config: ChannelNetConfig, colloc: _Collocation):
+    """Normalised weighted squared error (eq. 16 without its constants), the lines' prior, and the
+    residual, roughness, monotonicity and ordering penalties on the collocation points."""
 
     def loss_fn():
         loss = (wt * (net(x) - y) ** 2).sum()
-        if rough is not None:
-            xc, nclass, h1, h0 = rough
-            yc = net(xc).reshape(nclass, -1)
+        yc = net(colloc.x).reshape(2, -1)
+        if config.line:
+            loss = loss + (colloc.line_prec * (net.line - colloc.line_mean) ** 2).sum()
+            if config.residual > 0:
+                loss = loss + config.residual * (net.residual(colloc.x) ** 2).mean()
+        slope = (yc[:, 1:] - yc[:, :-1]) / colloc.h
+        if config.roughness > 0:
             # second derivative on a non-uniform grid: 2 (s1 - s0) / (h1 + h0), s = slopes
-            s1 = (yc[:, 2:] - yc[:, 1:-1]) / h1
-            s0 = (yc[:, 1:-1] - yc[:, :-2]) / h0
-            curv = 2.0 * (s1 - s0) / (h1 + h0)
-            loss = loss + roughness * (curv**2).mean()
+            curv = 2.0 * (slope[:, 1:] - slope[:, :-1]) / (colloc.h1 + colloc.h0)
+            loss = loss + config.roughness * (curv**2).mean()
+        if config.monotone > 0:
+            loss = loss + config.monotone * (torch.relu(slope) ** 2).mean()
+        if config.ordering > 0:
+            loss = loss + config.ordering * (torch.relu(yc[0] - yc[1]) ** 2).mean()
         return loss
 
     return loss_fn

@@ -7,8 +7,9 @@ and ``planner.optimal_plan`` run on it unchanged.
 
 ``run_pipeline`` flies N real episodes in the true world with a seeded uniformly random *safe* policy
 (uniform over ``env.safe_action_mask()``, so the safety controller never overrides), logs every
-measurement, learns the channel from the anchors, localizes the unknown nodes and reports estimates,
-errors and the channel RMSE (SPEC section 8). Flight f of a run with seed s draws its actions and its
+measurement, learns the channel and the unknown nodes (jointly by default, ``joint``; the paper's
+anchors-only recipe with ``joint=False``) and reports estimates, their uncertainty, errors and the
+channel RMSE (SPEC section 8). Flight f of a run with seed s draws its actions and its
 shadowing from ``SeedSequence([s, f])``; flight ids continue after those of an existing log, so flights
 added to a saved log are new flights, not replays.
 """
@@ -25,15 +26,20 @@ import numpy as np
 from ..env import DataHarvestEnv
 from ..errors import LearningError
 from ..world import World
-from .channel_net import ChannelNetConfig, LearnedChannel, anchor_training_set, train_channel
-from .localize import LocalizeConfig, NodeEstimate, localize_nodes
+from .channel_data import anchor_training_set
+from .channel_net import ChannelNetConfig, LearnedChannel, train_channel
+from .joint import JointConfig, learn_jointly
+from .localize import LocalizeConfig, NodeEstimate
 from .log import MeasurementLog
+from .priors import ChannelPrior
 
 
 @dataclass(frozen=True)
 class LearningConfig:
     channel: ChannelNetConfig = field(default_factory=ChannelNetConfig)
     localize: LocalizeConfig = field(default_factory=LocalizeConfig)
+    joint: JointConfig = field(default_factory=JointConfig)
+    prior: ChannelPrior = field(default_factory=ChannelPrior)
 
 
 def fly_random_safe(world: World, log: MeasurementLog, flights: int, seed: int, penalty: float = 1.0) -> int:
@@ -60,10 +66,11 @@ def fly_random_safe(world: World, log: MeasurementLog, flights: int, seed: int, 
 
 
 def learn_channel(log: MeasurementLog, scenario, config: ChannelNetConfig = ChannelNetConfig(),
-                  init: LearnedChannel | None = None) -> LearnedChannel:
+                  init: LearnedChannel | None = None, prior: ChannelPrior = ChannelPrior()) -> LearnedChannel:
     """psi_theta* from the anchors' measurements in ``log`` (classified by the 3D map); ``init``: fine-tune it."""
     ch = scenario.channel
-    return train_channel(anchor_training_set(log, scenario), ch.los.sigma_db, ch.nlos.sigma_db, config, init=init)
+    return train_channel(anchor_training_set(log, scenario), ch.los.sigma_db, ch.nlos.sigma_db, config, init=init,
+                         prior=prior)
 
 
 def estimated_positions(scenario, estimates) -> np.ndarray:
@@ -166,22 +173,25 @@ def run_pipeline(scenario, flights: int, seed: int, log: MeasurementLog | None =
     if len(log) == 0:
         raise LearningError("no measurements: fly at least one flight or pass a log")
     t_flown = time.perf_counter()
-    channel = learn_channel(log, scenario, dataclasses.replace(config.channel, seed=int(seed)))
-    t_learned = time.perf_counter()
-    estimates = localize_nodes(log, scenario, channel, config.localize, seed=int(seed))
+    fit = learn_jointly(log, scenario, dataclasses.replace(config.channel, seed=int(seed)), config.localize,
+                        config.joint, config.prior, seed=int(seed))
+    channel, estimates = fit.channel, fit.estimates
     t_localized = time.perf_counter()
     for e in estimates:
         e.error_m = float(math.dist(e.position, scenario.nodes_xy[e.node]))
     rmse = channel_rmse(true_world, channel)
     notes = []
-    if channel.shared_class is not None:
-        cls = "LoS" if channel.shared_class else "NLoS"
-        notes.append(f"the anchors had only {cls} measurements: the {cls} curve is used for both classes")
+    anchors = anchor_training_set(log, scenario)
+    for cls, n in zip(("NLoS", "LoS"), anchors.class_counts()):
+        if n == 0:
+            how = ("the unknown nodes' own measurements (joint learning) and the weak prior" if config.joint.joint
+                   else "the weak prior alone (anchors-only recipe)")
+            notes.append(f"the anchors had no {cls} measurement: the {cls} curve comes from {how}")
     t_end = time.perf_counter()
     report = LocalizationReport(
         scenario=str(scenario.source), estimates=estimates, channel_rmse_db=rmse, measurements=len(log),
         flights=log.n_flights, new_flights=int(flights), seconds=t_localized - t_flown,
-        timings={"fly": t_flown - t_start, "learn": t_learned - t_flown, "localize": t_localized - t_learned,
+        timings={"fly": t_flown - t_start, "learn_and_localize": t_localized - t_flown,
                  "evaluate": t_end - t_localized, "total": t_end - t_start},
-        channel_info=dict(channel.info), notes=notes)
+        channel_info={**channel.info, "joint": fit.info}, notes=notes)
     return PipelineResult(report, log, channel, estimates, scenario)

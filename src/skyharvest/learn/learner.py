@@ -1,10 +1,13 @@
 """``WorldLearner``: phase 2 of Algorithm 1 for the agents — measurement log in, learned world out.
 
-Every ``update(log)`` refits the channel network on the anchors' measurements (the first time from
-scratch, later fine-tuned from the previous fit unless ``warm_start`` is off; see ``channel_net``) and
-re-localizes every unknown node, then builds the learned world. Settings come as one flat mapping (the ``[learning]`` table of a training config); its keys are
-the fields of ``ChannelNetConfig`` (except ``seed``: the learner's seed is used), ``LocalizeConfig``
-(except ``pso``) and ``PSOConfig``. An unknown key or a bad value is a ``LearningError`` naming it.
+Every ``update(log)`` learns the channel and the unknown nodes from the whole log (jointly, ``joint``;
+the channel's first fit is from scratch, later ones fine-tuned from the previous fit unless
+``warm_start`` is off), then builds the learned world. The learner keeps each node's posterior and the
+channel's remaining uncertainty, so a world can be drawn from them (``sample_world``, for exploration).
+Settings come as one flat mapping (the ``[learning]`` table of a training config); its keys are the fields
+of ``ChannelNetConfig`` (except ``seed``: the learner's seed is used), ``LocalizeConfig`` (except
+``pso``), ``PSOConfig``, ``JointConfig`` and ``ChannelPrior``. An unknown key or a bad value is a
+``LearningError`` naming it.
 """
 
 from __future__ import annotations
@@ -15,12 +18,15 @@ import numpy as np
 
 from ..errors import LearningError
 from .channel_net import ChannelNetConfig, LearnedChannel
-from .learned_world import LearningConfig, estimated_positions, learn_channel, learned_world
-from .localize import LocalizeConfig, NodeEstimate, localize_nodes
+from .joint import JointConfig, learn_jointly
+from .learned_world import LearningConfig, estimated_positions, learned_world
+from .localize import LocalizeConfig, NodeEstimate, NodePosterior
+from .priors import ChannelPrior, CorrectionPrior
+
 
 def _sections():
     return (("channel", ChannelNetConfig(), {"seed"}), ("localize", LocalizeConfig(), {"pso"}),
-            ("pso", LocalizeConfig().pso, set()))
+            ("pso", LocalizeConfig().pso, set()), ("joint", JointConfig(), set()), ("prior", ChannelPrior(), set()))
 
 
 def learning_keys() -> dict[str, tuple[str, object, bool]]:
@@ -37,7 +43,7 @@ def learning_config_from_dict(values: dict | None, seed: int = 0) -> LearningCon
     """A ``LearningConfig`` from a flat mapping of settings (empty: the defaults)."""
     values = dict(values or {})
     keys = learning_keys()
-    parts: dict[str, dict] = {"channel": {"seed": int(seed)}, "localize": {}, "pso": {}}
+    parts: dict[str, dict] = {"channel": {"seed": int(seed)}, "localize": {}, "pso": {}, "joint": {}, "prior": {}}
     for k, v in values.items():
         if k not in keys:
             raise LearningError(f"learning.{k}: unknown setting (known: {', '.join(sorted(keys))})")
@@ -47,9 +53,11 @@ def learning_config_from_dict(values: dict | None, seed: int = 0) -> LearningCon
         pso = dataclasses.replace(LocalizeConfig().pso, **parts["pso"])
         localize = LocalizeConfig(pso=pso, **parts["localize"])
         channel = ChannelNetConfig(**parts["channel"])
+        joint = JointConfig(**parts["joint"])
+        prior = ChannelPrior(**parts["prior"])
     except (TypeError, ValueError) as exc:
         raise LearningError(f"learning: {exc}") from None
-    return LearningConfig(channel=channel, localize=localize)
+    return LearningConfig(channel=channel, localize=localize, joint=joint, prior=prior)
 
 
 def _coerce(key: str, v, default):
@@ -89,7 +97,9 @@ class WorldLearner:
         self.config = config if isinstance(config, LearningConfig) else learning_config_from_dict(config, self.seed)
         self.channel: LearnedChannel | None = None
         self.node_estimates: list[NodeEstimate] = []
+        self.correction: CorrectionPrior | None = None
         self.updates = 0
+        self._grid_los = None  # the scan grid's LoS to measured points, kept across updates (a cache)
 
     @property
     def estimates(self) -> np.ndarray | None:
@@ -98,11 +108,24 @@ class WorldLearner:
             return None
         return estimated_positions(self.scenario, self.node_estimates)
 
+    @property
+    def uncertainties(self) -> list[float] | None:
+        """Posterior RMS distance (m) of each unknown node's estimate; None before the first update."""
+        if self.channel is None:
+            return None
+        return [float(e.uncertainty_m) for e in self.node_estimates]
+
     def update(self, log):
-        """Retrain the channel, re-localize, and return the learned world."""
-        init = self.channel if self.config.channel.warm_start else None
-        self.channel = learn_channel(log, self.scenario, self.config.channel, init=init)
-        self.node_estimates = localize_nodes(log, self.scenario, self.channel, self.config.localize, seed=self.seed)
+        """Relearn the channel and the nodes from the whole log, and return the learned world."""
+        from .localize import GridLos, scan_grid
+
+        warm = self.config.channel.warm_start
+        if self._grid_los is None:
+            self._grid_los = GridLos(self.scenario, scan_grid(self.scenario, self.config.localize, self.seed))
+        fit = learn_jointly(log, self.scenario, self.config.channel, self.config.localize, self.config.joint,
+                            self.config.prior, seed=self.seed, init=self.channel if warm else None,
+                            previous=self.node_estimates if warm else None, grid_los=self._grid_los)
+        self.channel, self.node_estimates, self.correction = fit.channel, fit.estimates, fit.correction
         self.updates += 1
         return self.world()
 
@@ -116,13 +139,53 @@ class WorldLearner:
             "seed": self.seed,
             "updates": self.updates,
             "channel": None if self.channel is None else self.channel.state_dict(),
+            "correction": None if self.correction is None else self.correction.precision.copy(),
             "estimates": [{"node": e.node, "position": np.asarray(e.position, dtype=float).copy(),
-                           "objective": e.objective, "measurements": e.measurements} for e in self.node_estimates],
+                           "objective": e.objective, "measurements": e.measurements,
+                           "uncertainty_m": e.uncertainty_m, "tempering": e.tempering,
+                           "posterior": None if e.posterior is None else e.posterior.state_dict()}
+                          for e in self.node_estimates],
         }
 
     def load_state_dict(self, d: dict) -> None:
         self.seed = int(d["seed"])
         self.updates = int(d["updates"])
         self.channel = None if d["channel"] is None else LearnedChannel.from_state_dict(d["channel"])
-        self.node_estimates = [NodeEstimate(int(e["node"]), np.asarray(e["position"], dtype=float),
-                                            float(e["objective"]), int(e["measurements"])) for e in d["estimates"]]
+        self.correction = None if d.get("correction") is None else CorrectionPrior(np.asarray(d["correction"], float))
+        self.node_estimates = [
+            NodeEstimate(int(e["node"]), np.asarray(e["position"], dtype=float), float(e["objective"]),
+                         int(e["measurements"]), uncertainty_m=e.get("uncertainty_m"),
+                         posterior=None if e.get("posterior") is None else NodePosterior.from_state_dict(e["posterior"]),
+                         tempering=float(e.get("tempering", 1.0)))
+            for e in d["estimates"]]
+
+    # ---- posterior sampling (exploration) ----------------------------------------------------------
+    def uncertain(self, position_m: float, channel_db: float) -> bool:
+        """Whether some unknown node's position or some class's curve (at 100 m) is still uncertain."""
+        if self.channel is None:
+            return True
+        if any(u is None or u > position_m for u in self.uncertainties):
+            return True
+        c = self.correction
+        return c is not None and max(c.sd_at(100.0, True), c.sd_at(100.0, False)) > channel_db
+
+    def sample_world(self, rng: np.random.Generator):
+        """A world drawn from the current posterior: each unknown node from its position posterior, each
+        class's curve shifted by a draw of its affine correction (both tempered as the estimates are)."""
+        from ..world import World
+        from .localize import FeasibleMap
+        from .priors import CorrectedChannel
+
+        if self.channel is None:
+            raise LearningError("no learned world to sample from yet: update the learner first")
+        fmap = FeasibleMap(self.scenario.city, self.scenario.node_height)
+        nodes = self.estimates.copy()
+        for e in self.node_estimates:
+            if e.posterior is not None:
+                nodes[e.node] = e.posterior.sample(rng, fmap)[0]
+        channel = self.channel
+        if self.correction is not None:
+            cov = self.correction.covariance()
+            draw = np.stack([rng.multivariate_normal(np.zeros(2), cov[z]) for z in (0, 1)])
+            channel = CorrectedChannel(channel, draw)
+        return World.from_scenario(self.scenario, nodes_xy=nodes, channel=channel, name="posterior sample")

@@ -32,6 +32,24 @@ What makes it fast and robust (each step measured on the paper scenario, ``bench
 * Candidates stay feasible (inside the map, outside every building): ``FeasibleMap`` clips to the map and
   pushes a candidate that lands inside a building to the nearest face; if that lands in another building,
   the particle keeps its previous (feasible) position.
+
+Channel uncertainty (the joint learner, ``joint``): when a class's curve is known only roughly (an anchor
+that never sees the UAV in LoS, a narrow range of distances), ``NodeObjective`` integrates an affine
+log-distance correction of each class out of the likelihood, in closed form per candidate
+(``priors``): with the candidate's class sums S = sum n/sigma^2 [1, x; x, x^2], t = sum n/sigma^2 r [1, x]
+(r the residual of the learned curve) and the correction's prior precision P,
+
+    -2 log p(g | c) = L*(c) - t' (S + P)^-1 t + log det(S + P) - log det P      (per class)
+
+so a candidate is judged with the best correction it can have, minus an Occam charge for needing it.
+With ``correction=None`` (the paper's anchors-only recipe) it is eq. 18 exactly.
+
+Uncertainty: each node's posterior over its position is kept as weighted points (``NodePosterior``):
+the coarse scan's points away from the estimate, weighted by exp(-(L - L_min) / 2T) of their (robust)
+objective, and a fine local grid around the estimate with the exact objective. T >= 1 tempers the
+likelihood by the reduced chi-square of the fit at the estimate, so a channel that fits worse than its
+sigmas say widens the posterior instead of making it overconfident. ``uncertainty_m`` is the posterior's
+root-mean-square distance from the estimate; posterior sampling (``posterior``) draws from the points.
 """
 
 from __future__ import annotations
@@ -43,7 +61,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import LearningError
-from .channel_net import GainTable, LearnedChannel
+from .channel_net import LearnedChannel
+from .gain_table import GainTable
+from .priors import X0, CorrectionPrior
 from .pso import PSOConfig, pso
 
 
@@ -57,11 +77,15 @@ class LocalizeConfig:
     scan_cap: float | None = 9.0  # robust truncation (sigma^2 units) of the coarse scan's misfit; None: exact
     pso: PSOConfig = field(default_factory=lambda: PSOConfig(n_particles=12, iterations=20, patience=8, tol=1e-9))
     table_step: float = 0.05  # ground-distance step of the tabulated channel (m)
+    posterior_step: float = 2.0  # step of the local posterior grid around each estimate (m)
+    chunk: int = 512  # candidates evaluated at once (bounds memory: chunk x measurement points)
 
     def __post_init__(self):
         if not (self.grid_step > 0 and all(z > 0 for z in self.zoom) and self.table_step > 0 and self.n_starts >= 1
-                and self.start_separation >= 0 and self.seed_spread >= 0):
-            raise ValueError("grid_step, zoom and table_step must be > 0, n_starts >= 1, distances >= 0")
+                and self.start_separation >= 0 and self.seed_spread >= 0 and self.posterior_step > 0
+                and self.chunk >= 1):
+            raise ValueError("grid_step, zoom, table_step and posterior_step must be > 0, n_starts and chunk "
+                             ">= 1, distances >= 0")
 
 
 @dataclass
@@ -72,13 +96,56 @@ class NodeEstimate:
     measurements: int  # measurements of this node used
     error_m: float | None = None  # distance to the true position, when known (evaluation only)
     seconds: float = 0.0
+    uncertainty_m: float | None = None  # posterior RMS distance from the estimate
+    posterior: "NodePosterior | None" = None
+    tempering: float = 1.0  # T of the posterior (reduced chi-square of the fit at the estimate, >= 1)
 
     def to_json(self) -> dict:
         out = {"node": int(self.node), "position": [float(v) for v in self.position],
                "objective": float(self.objective), "measurements": int(self.measurements)}
+        if self.uncertainty_m is not None:
+            out["uncertainty_m"] = float(self.uncertainty_m)
         if self.error_m is not None:
             out["error_m"] = float(self.error_m)
         return out
+
+
+@dataclass
+class NodePosterior:
+    """A node's position posterior as weighted points, each standing for a square cell of half-side ``half``."""
+
+    points: np.ndarray  # (M, 2)
+    weights: np.ndarray  # (M,), sum 1
+    half: np.ndarray  # (M,)
+
+    def sample(self, rng: np.random.Generator, fmap: "FeasibleMap", n: int = 1) -> np.ndarray:
+        """n positions: a point drawn by weight, spread uniformly over its cell, kept feasible."""
+        i = rng.choice(len(self.weights), size=n, p=self.weights)
+        base = self.points[i]
+        cand = base + self.half[i, None] * rng.uniform(-1.0, 1.0, (n, 2))
+        return fmap.project(cand, base)
+
+    def rms_distance(self, center) -> float:
+        d2 = ((self.points - np.asarray(center, dtype=float)) ** 2).sum(axis=1) + 2.0 * self.half**2 / 3.0
+        return float(np.sqrt((self.weights * d2).sum()))
+
+    def state_dict(self) -> dict:
+        return {"points": self.points.copy(), "weights": self.weights.copy(), "half": self.half.copy()}
+
+    @classmethod
+    def from_state_dict(cls, d: dict) -> "NodePosterior":
+        return cls(*(np.asarray(d[k], dtype=float) for k in ("points", "weights", "half")))
+
+
+def posterior_weights(values: np.ndarray, tempering: float) -> np.ndarray:
+    """exp(-(L - L_min) / 2T), normalised; non-finite values get weight 0."""
+    v = np.asarray(values, dtype=float)
+    ok = np.isfinite(v)
+    w = np.zeros(len(v))
+    if ok.any():
+        w[ok] = np.exp(-(v[ok] - v[ok].min()) / (2.0 * tempering))
+        w /= w.sum()
+    return w
 
 
 class FeasibleMap:
@@ -143,10 +210,15 @@ class FeasibleMap:
 
 
 class NodeObjective:
-    """L*(c) of eq. 18 for one node, vectorised over candidates; everything candidate-free is cached."""
+    """L*(c) of eq. 18 for one node, vectorised over candidates; everything candidate-free is cached.
+
+    With ``correction`` (a ``CorrectionPrior``), each class's affine log-distance correction is integrated
+    out (module docstring); without, it is eq. 18 exactly.
+    """
 
     def __init__(self, points_xy, count, mean, ss, table: GainTable, sigma_los: float, sigma_nlos: float,
-                 los_index, altitude: float, node_height: float):
+                 los_index, altitude: float, node_height: float, correction: CorrectionPrior | None = None,
+                 chunk: int = 512):
         keep = np.asarray(count) > 0
         self.points_xy = np.ascontiguousarray(np.asarray(points_xy, dtype=float)[keep])
         self.uav_xyz = np.column_stack([self.points_xy, np.full(len(self.points_xy), float(altitude))])
@@ -159,8 +231,14 @@ class NodeObjective:
         # candidate-free parts of the per-point cost, per class
         self.base_los = self.count * log_ratio + ss / sigma_los**2
         self.base_nlos = ss / sigma_nlos**2
+        self.scatter = (ss / sigma_nlos**2, ss / sigma_los**2)  # within-point residuals, per class
+        self.weight = (self.count / sigma_nlos**2, self.count / sigma_los**2)
         self.los_index = los_index
         self.node_height = float(node_height)
+        self.correction = correction
+        if correction is not None:
+            self._prior_logdet = np.array([np.linalg.slogdet(correction.precision[z])[1] for z in (0, 1)])
+        self.chunk = int(chunk)
         self.evaluations = 0
 
     @property
@@ -183,18 +261,69 @@ class NodeObjective:
         truncated at n * cap (a misclassified measurement then costs at most ``cap`` instead of hundreds).
         """
         c = np.atleast_2d(np.asarray(cands, dtype=float))
-        if los is None:
-            los = self.los(c)
-        ground = np.hypot(c[:, None, 0] - self.points_xy[None, :, 0], c[:, None, 1] - self.points_xy[None, :, 1])
-        psi_n, psi_l = self.table.both(ground)
-        mis_l = self.count * self.inv_var[1] * (self.mean - psi_l) ** 2
-        mis_n = self.count * self.inv_var[0] * (self.mean - psi_n) ** 2
-        if cap is not None:
-            mis_l, mis_n = np.minimum(mis_l, self.count * cap), np.minimum(mis_n, self.count * cap)
+        out = np.empty(len(c))
+        for s in range(0, len(c), self.chunk):
+            part = slice(s, s + self.chunk)
+            out[part] = self._values(c[part], None if los is None else los[part], cap)
         self.evaluations += len(c)
-        return np.where(los, self.base_los + mis_l, self.base_nlos + mis_n).sum(axis=1)
+        return out
 
     __call__ = values
+
+    def _residuals(self, c: np.ndarray):
+        ground = np.hypot(c[:, None, 0] - self.points_xy[None, :, 0], c[:, None, 1] - self.points_xy[None, :, 1])
+        if self.correction is None:
+            psi_n, psi_l = self.table.both(ground)
+            return (self.mean - psi_n, self.mean - psi_l), None
+        psi_n, psi_l, logd = self.table.with_log_distance(ground)
+        return (self.mean - psi_n, self.mean - psi_l), logd - X0
+
+    def _values(self, c, los, cap):
+        if los is None:
+            los = self.los(c)
+        (r_n, r_l), x = self._residuals(c)
+        if self.correction is None:
+            mis_l = self.weight[1] * r_l**2
+            mis_n = self.weight[0] * r_n**2
+            if cap is not None:
+                mis_l, mis_n = np.minimum(mis_l, self.count * cap), np.minimum(mis_n, self.count * cap)
+            return np.where(los, self.base_los + mis_l, self.base_nlos + mis_n).sum(axis=1)
+        total = np.where(los, self.base_los - self.scatter[1], self.base_nlos - self.scatter[0]).sum(axis=1)
+        for z, (mask, r) in enumerate(((~los, r_n), (los, r_l))):
+            coef, occam = self._correction(mask, r, x, z)
+            resid = r - coef[:, 0:1] - coef[:, 1:2] * x
+            mis = self.weight[z] * resid**2
+            if cap is not None:
+                mis = np.minimum(mis, self.count * cap)
+            # the correction's prior cost c' P c completes the marginal: R - t'(S+P)^-1 t = min_c |r - Xc|^2 + c'Pc
+            prior_cost = np.einsum("ci,ij,cj->c", coef, self.correction.precision[z], coef)
+            total += (mask * (mis + self.scatter[z])).sum(axis=1) + prior_cost + occam
+        return total
+
+    def _correction(self, mask, r, x, z: int):
+        """Posterior-mean correction (a, b) per candidate for class z, and its Occam term."""
+        W = mask * self.weight[z]
+        Wx = W * x
+        s0, s1, s2 = W.sum(axis=1), Wx.sum(axis=1), (Wx * x).sum(axis=1)
+        t0, t1 = (W * r).sum(axis=1), (Wx * r).sum(axis=1)
+        P = self.correction.precision[z]
+        a11, a12, a22 = s0 + P[0, 0], s1 + P[0, 1], s2 + P[1, 1]
+        det = a11 * a22 - a12**2
+        coef = np.column_stack([(a22 * t0 - a12 * t1) / det, (a11 * t1 - a12 * t0) / det])
+        return coef, np.log(det) - self._prior_logdet[z]
+
+    def fit_chi2(self, cand) -> float:
+        """Reduced chi-square of the fit at one candidate: residual sum of squares over sigma^2, per measurement."""
+        c = np.atleast_2d(np.asarray(cand, dtype=float))[:1]
+        los = self.los(c)
+        (r_n, r_l), x = self._residuals(c)
+        total = 0.0
+        for z, (mask, r) in enumerate(((~los, r_n), (los, r_l))):
+            if self.correction is not None:
+                coef, _ = self._correction(mask, r, x, z)
+                r = r - coef[:, 0:1] - coef[:, 1:2] * x
+            total += float((mask * (self.weight[z] * r**2 + self.scatter[z])).sum())
+        return total / max(self.n_measurements, 1)
 
 
 def _pick_starts(cands: np.ndarray, vals: np.ndarray, n: int, separation: float) -> np.ndarray:
@@ -211,39 +340,79 @@ def _pick_starts(cands: np.ndarray, vals: np.ndarray, n: int, separation: float)
     return cands[chosen]
 
 
-def localize_nodes(log, scenario, channel: LearnedChannel, config: LocalizeConfig = LocalizeConfig(),
-                   seed: int = 0, nodes=None) -> list[NodeEstimate]:
-    """Estimate the position of every unknown node (or of ``nodes``) from its measurements in ``log``."""
-    nodes = np.flatnonzero(~scenario.known) if nodes is None else np.asarray(nodes, dtype=np.int64).reshape(-1)
-    if len(nodes) == 0:
-        return []
-    points, count, mean, ss = log.point_statistics(nodes)
-    missing = [int(k) for k, c in zip(nodes, count.sum(axis=0)) if c == 0]
-    if missing:
-        raise LearningError(f"node {missing[0]} has no measurement: it cannot be localized (fly over the map first)")
-    altitude, hn = float(scenario.uav.altitude), float(scenario.node_height)
-    fmap = FeasibleMap(scenario.city, hn)
-    lx, ly = scenario.city.size
-    table = channel.table(altitude - hn, math.hypot(lx, ly) + 1.0, config.table_step)
-    rng_grid = np.random.default_rng(np.random.SeedSequence([int(seed), 0x5CA7]))
-    grid = fmap.grid(config.grid_step, offset=config.grid_step * rng_grid.random(2))
-    if len(grid) == 0:
-        raise LearningError("no feasible node position on the map (every grid point is inside a building)")
-    # LoS from every coarse grid point to every measurement point: shared by all nodes.
-    uav = np.column_stack([points, np.full(len(points), altitude)])
-    grid_los = scenario.los_index.los(np.column_stack([grid, np.full(len(grid), hn)])[:, None, :], uav[None, :, :])
-    lo, hi = np.zeros(2), np.array([lx, ly], dtype=float)
-    out = []
-    for col, k in enumerate(nodes):
+class GridLos:
+    """LoS from the coarse scan grid to UAV points, kept across calls: a log that grows by one flight only
+    costs the LoS of that flight's new points (a replanned flight over known points costs nothing)."""
+
+    def __init__(self, scenario, grid: np.ndarray):
+        self.scenario, self.grid = scenario, grid
+        self.grid_xyz = np.column_stack([grid, np.full(len(grid), float(scenario.node_height))])
+        self.index: dict[tuple[float, float], int] = {}
+        self.los = np.zeros((len(grid), 0), dtype=bool)
+
+    def columns(self, points: np.ndarray) -> np.ndarray:
+        """(G, U) LoS of every grid point to each of ``points`` (U, 2)."""
+        keys = [(float(x), float(y)) for x, y in points]
+        fresh = list(dict.fromkeys(k for k in keys if k not in self.index))
+        if fresh:
+            xyz = np.column_stack([np.asarray(fresh), np.full(len(fresh), float(self.scenario.uav.altitude))])
+            add = self.scenario.los_index.los(self.grid_xyz[:, None, :], xyz[None, :, :])
+            for k in fresh:
+                self.index[k] = len(self.index)
+            self.los = np.concatenate([self.los, add], axis=1)
+        return self.los[:, [self.index[k] for k in keys]]
+
+
+class Localizer:
+    """Localizes unknown nodes from one log. What does not depend on the channel (per-point statistics, the
+    coarse scan grid and its LoS to every measurement point) is computed once and shared by every node
+    and by every round of the joint learner (and, through ``grid_los``, by later logs of the same run)."""
+
+    def __init__(self, log, scenario, config: LocalizeConfig = LocalizeConfig(), seed: int = 0, nodes=None,
+                 grid_los: GridLos | None = None):
+        nodes = np.flatnonzero(~scenario.known) if nodes is None else np.asarray(nodes, dtype=np.int64).reshape(-1)
+        self.nodes, self.config, self.seed, self.scenario = nodes, config, int(seed), scenario
+        self.altitude, self.node_height = float(scenario.uav.altitude), float(scenario.node_height)
+        self.fmap = FeasibleMap(scenario.city, self.node_height)
+        if len(nodes) == 0:
+            return
+        self.points, self.count, self.mean, self.ss = log.point_statistics(nodes)
+        missing = [int(k) for k, c in zip(nodes, self.count.sum(axis=0)) if c == 0]
+        if missing:
+            raise LearningError(f"node {missing[0]} has no measurement: it cannot be localized (fly over the map first)")
+        if grid_los is None:
+            grid_los = GridLos(scenario, scan_grid(scenario, config, self.seed))
+        self.grid = grid_los.grid
+        self.grid_los = grid_los.columns(self.points)  # (G, U)
+
+    def run(self, channel: LearnedChannel, correction: CorrectionPrior | None = None,
+            previous: dict | None = None) -> list[NodeEstimate]:
+        """Every node's estimate; ``previous``: node -> an earlier estimate of it, searched from when it was
+        confident and still in the basin the scan finds (the global multi-start search otherwise)."""
+        if len(self.nodes) == 0:
+            return []
+        lx, ly = self.scenario.city.size
+        table = channel.table(self.altitude - self.node_height, math.hypot(lx, ly) + 1.0, self.config.table_step)
+        previous = previous or {}
+        return [self._one(col, int(k), table, channel, correction, previous.get(int(k)))
+                for col, k in enumerate(self.nodes)]
+
+    def _one(self, col: int, k: int, table: GainTable, channel: LearnedChannel, correction,
+             previous: np.ndarray | None = None) -> NodeEstimate:
+        config, fmap = self.config, self.fmap
         t0 = time.perf_counter()
-        have = count[:, col] > 0
-        obj = NodeObjective(points, count[:, col], mean[:, col], ss[:, col], table, channel.sigma_los,
-                            channel.sigma_nlos, scenario.los_index, altitude, hn)
-        scan = obj.values(grid, grid_los[:, have], cap=config.scan_cap)
-        starts = _pick_starts(grid, scan, config.n_starts, config.start_separation)
-        rng = np.random.default_rng(np.random.SeedSequence([int(seed), int(k)]))
+        have = self.count[:, col] > 0
+        obj = NodeObjective(self.points, self.count[:, col], self.mean[:, col], self.ss[:, col], table,
+                            channel.sigma_los, channel.sigma_nlos, self.scenario.los_index, self.altitude,
+                            self.node_height, correction, config.chunk)
+        scan = obj.values(self.grid, self.grid_los[:, have], cap=config.scan_cap)
+        starts = _pick_starts(self.grid, scan, config.n_starts, config.start_separation)
+        if previous is not None and math.dist(previous, starts[0]) <= 2.0 * config.grid_step:
+            starts = np.asarray(previous, dtype=float)[None]
+        rng = np.random.default_rng(np.random.SeedSequence([self.seed, k]))
         best_x, best_f = starts[0], float(obj.values(starts[:1])[0])
         n = config.pso.n_particles
+        lo, hi = np.zeros(2), np.asarray(self.scenario.city.size, dtype=float)
         for s in starts:
             # zoom: local scans ever finer around the best point so far (each grid is anchored at that
             # point, so it contains it), then a swarm seeded at the result
@@ -260,6 +429,40 @@ def localize_nodes(log, scenario, channel: LearnedChannel, config: LocalizeConfi
             res = pso(obj, lo, hi, rng, config.pso, init=init, constraint=fmap.project)
             if res.f < best_f:
                 best_x, best_f = res.x, res.f
-        out.append(NodeEstimate(int(k), np.asarray(best_x, dtype=float).copy(), float(best_f), obj.n_measurements,
-                                seconds=time.perf_counter() - t0))
-    return out
+        best_x = np.asarray(best_x, dtype=float).copy()
+        tempering = max(1.0, obj.fit_chi2(best_x))
+        posterior = self._posterior(obj, scan, best_x, tempering)
+        return NodeEstimate(k, best_x, float(best_f), obj.n_measurements, seconds=time.perf_counter() - t0,
+                            uncertainty_m=posterior.rms_distance(best_x), posterior=posterior, tempering=tempering)
+
+    def _posterior(self, obj: NodeObjective, scan: np.ndarray, center: np.ndarray, tempering: float) -> NodePosterior:
+        """Scan points beyond 1.5 grid steps keep their tempered weights; the mass within goes to a fine
+        local grid around the estimate, weighted by the exact objective."""
+        g = self.config.grid_step
+        radius = 1.5 * g
+        wg = posterior_weights(scan, tempering)
+        far = np.hypot(*(self.grid - center).T) > radius
+        local = self.fmap.grid(self.config.posterior_step, offset=center, lower=center - radius,
+                               upper=center + radius)
+        wl = posterior_weights(obj.values(local), tempering) * (1.0 - wg[far].sum())
+        points = np.vstack([self.grid[far], local])
+        weights = np.concatenate([wg[far], wl])
+        half = np.concatenate([np.full(int(far.sum()), g / 2), np.full(len(local), self.config.posterior_step / 2)])
+        keep = weights > 1e-12 * weights.max()
+        return NodePosterior(points[keep], weights[keep] / weights[keep].sum(), half[keep])
+
+
+def scan_grid(scenario, config: LocalizeConfig, seed: int) -> np.ndarray:
+    """The coarse scan's feasible points; its offset is drawn from the seed (the truth is not on it by construction)."""
+    fmap = FeasibleMap(scenario.city, scenario.node_height)
+    rng_grid = np.random.default_rng(np.random.SeedSequence([int(seed), 0x5CA7]))
+    grid = fmap.grid(config.grid_step, offset=config.grid_step * rng_grid.random(2))
+    if len(grid) == 0:
+        raise LearningError("no feasible node position on the map (every grid point is inside a building)")
+    return grid
+
+
+def localize_nodes(log, scenario, channel: LearnedChannel, config: LocalizeConfig = LocalizeConfig(),
+                   seed: int = 0, nodes=None, correction: CorrectionPrior | None = None) -> list[NodeEstimate]:
+    """Estimate the position of every unknown node (or of ``nodes``) from its measurements in ``log``."""
+    return Localizer(log, scenario, config, seed, nodes).run(channel, correction)

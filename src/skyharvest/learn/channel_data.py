@@ -1,0 +1,91 @@
+"""What the channel is learned from: measurements of nodes at known (or confidently estimated) positions,
+each classified LoS / NLoS by the 3D map and reduced to unique (UAV point, node) cells.
+
+Anchors are the paper's training set (section IV-A1). The joint learner (``joint``) adds unknown nodes
+at their estimated positions once they are placed confidently: their own measurements, LoS ones above
+all, then carry the channel where the anchors see one class only or a narrow range of distances.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..channel import link_geometry
+from ..errors import LearningError
+
+
+@dataclass
+class TrainingSet:
+    """Measurements reduced to unique (point, node) cells: geometry, class and Gaussian statistics."""
+
+    distance: np.ndarray  # (R,) 3D distance
+    elevation: np.ndarray  # (R,) phi
+    los: np.ndarray  # (R,) bool, from the 3D map
+    mean: np.ndarray  # (R,) mean measured gain at the cell
+    count: np.ndarray  # (R,) measurements at the cell
+    ss: np.ndarray  # (R,) sum of squared deviations from the mean
+    extent: tuple[float, float, float] | None = None  # (d_min, d_max, height): where the channel is queried
+
+    @property
+    def n_measurements(self) -> int:
+        return int(self.count.sum())
+
+    def class_counts(self) -> tuple[int, int]:
+        """Measurements (NLoS, LoS)."""
+        return int(self.count[~self.los].sum()), int(self.count[self.los].sum())
+
+    def merged(self) -> "TrainingSet":
+        """Cells with the same network input (d, phi, w) pooled into one: the loss is unchanged, rows fewer."""
+        keep = self.count > 0
+        key = np.column_stack([self.distance[keep], self.elevation[keep], self.los[keep]])
+        uniq, inv = np.unique(key, axis=0, return_inverse=True)
+        inv = inv.reshape(-1)
+        n_i, m_i, ss_i = self.count[keep], self.mean[keep], self.ss[keep]
+        n = np.bincount(inv, weights=n_i)
+        mean = np.bincount(inv, weights=n_i * m_i) / n
+        ss = np.bincount(inv, weights=ss_i + n_i * (m_i - mean[inv]) ** 2)
+        return TrainingSet(uniq[:, 0], uniq[:, 1], uniq[:, 2].astype(bool), mean, n, ss, self.extent)
+
+    @classmethod
+    def from_measurements(cls, distance, elevation, los, gain_db) -> "TrainingSet":
+        """One cell per measurement (count 1), e.g. for synthetic data."""
+        g = np.asarray(gain_db, dtype=float).reshape(-1)
+        return cls(np.asarray(distance, float).reshape(-1), np.asarray(elevation, float).reshape(-1),
+                   np.asarray(los, bool).reshape(-1), g, np.ones_like(g), np.zeros_like(g))
+
+
+def node_training_set(log, scenario, nodes, positions) -> TrainingSet:
+    """Measurements of ``nodes`` taken to stand at ``positions`` (K', 2), LoS flags from the 3D map."""
+    nodes = np.asarray(nodes, dtype=np.int64).reshape(-1)
+    positions = np.asarray(positions, dtype=float).reshape(-1, 2)
+    points, count, mean, ss = log.point_statistics(nodes)
+    uav = np.column_stack([points, np.full(len(points), scenario.uav.altitude)])
+    xyz = np.column_stack([positions, np.full(len(positions), scenario.node_height)])
+    los = scenario.los_index.los_matrix(uav, xyz)  # (U, K')
+    d, phi = link_geometry(uav[:, None, :], xyz[None, :, :])
+    have = count > 0
+    return TrainingSet(d[have], phi[have], los[have], mean[have], count[have], ss[have], query_extent(scenario))
+
+
+def anchor_training_set(log, scenario) -> TrainingSet:
+    """The anchors' measurements (the paper's training set)."""
+    anchors = np.flatnonzero(scenario.known)
+    data = node_training_set(log, scenario, anchors, scenario.nodes_xy[anchors])
+    if data.count.sum() == 0:
+        raise LearningError("no measurement of any anchor node: fly at least one step before learning")
+    return data
+
+
+def concatenate(*sets: TrainingSet) -> TrainingSet:
+    keys = ("distance", "elevation", "los", "mean", "count", "ss")
+    return TrainingSet(*(np.concatenate([getattr(s, k) for s in sets]) for k in keys), sets[0].extent)
+
+
+def query_extent(scenario) -> tuple[float, float, float]:
+    """(d_min, d_max, height) of every UAV-node link over the map at the scenario's altitude."""
+    h = float(scenario.uav.altitude - scenario.node_height)
+    lx, ly = scenario.city.size
+    return h, float(math.sqrt(lx**2 + ly**2 + h**2)), h

@@ -1,0 +1,100 @@
+"""Learning the channel and the unknown nodes jointly (paper eq. 17, solved by alternation).
+
+The paper splits its joint problem: learn the channel from the anchors, then localize the unknown nodes
+with it. That holds only when the anchors see the UAV in both LoS and NLoS over a good range of
+distances. Anchors beside a tall building may never see it in LoS, and then the LoS curve is a guess and
+every unknown node lands in the wrong place. The unknown nodes' own measurements carry the missing
+curve once their positions are roughly known, so the learner alternates:
+
+1. fit the channel network on the labelled nodes (at first the anchors), with the physical priors of
+   ``channel_net`` for whatever those data do not cover;
+2. localize every unknown node with that channel, integrating out an affine correction of each class's
+   curve whose spread is what the labelled data leave open (``priors.CorrectionPrior``, ``localize``);
+3. add the nodes placed confidently (posterior RMS distance <= ``confident_m``) at their estimates to the
+   labelled set (their measurements classified by the 3D map at the estimate) and refit the channel
+   (warm-started), then localize again;
+
+until the confident set stops changing and no estimate moves more than ``tol_m``, or ``rounds``
+localizations are done. ``joint=False`` is the paper's recipe (anchors only, eq. 18 exactly, one round).
+
+Across real episodes (``WorldLearner``) the previous result seeds the next: its confident nodes join the
+first channel fit, each node's search starts from its previous estimate while that is still where the
+coarse scan points, and the scan grid's LoS to earlier measurement points is kept (``GridLos``). In steady
+state an update is then one warm channel fit and one localization round.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+from .channel_data import anchor_training_set, concatenate, node_training_set
+from .channel_net import ChannelNetConfig, LearnedChannel, train_channel
+from .localize import GridLos, Localizer, LocalizeConfig, NodeEstimate
+from .priors import ChannelPrior, CorrectionPrior
+
+
+@dataclass(frozen=True)
+class JointConfig:
+    joint: bool = True  # False: the paper's anchors-only recipe
+    joint_rounds: int = 3  # localizations at most
+    confident_m: float = 5.0  # posterior RMS distance under which an unknown node joins the channel fit
+    joint_tol_m: float = 0.5  # stop when no estimate moves more than this (and the confident set is unchanged)
+
+    def __post_init__(self):
+        if self.joint_rounds < 1 or self.confident_m < 0 or self.joint_tol_m < 0:
+            raise ValueError("joint_rounds must be >= 1, confident_m and joint_tol_m >= 0")
+
+
+@dataclass
+class JointFit:
+    channel: LearnedChannel
+    estimates: list[NodeEstimate]
+    correction: CorrectionPrior | None  # the channel's remaining uncertainty (None: anchors-only recipe)
+    info: dict = field(default_factory=dict)
+
+
+def learn_jointly(log, scenario, channel_config: ChannelNetConfig = ChannelNetConfig(),
+                  localize_config: LocalizeConfig = LocalizeConfig(), joint: JointConfig = JointConfig(),
+                  prior: ChannelPrior = ChannelPrior(), seed: int = 0, init: LearnedChannel | None = None,
+                  previous: list[NodeEstimate] | None = None, grid_los: GridLos | None = None) -> JointFit:
+    """The learned channel, every unknown node's estimate with its posterior, and the channel's uncertainty.
+
+    ``init``: the channel to fine-tune; ``previous``: the estimates of an earlier log of the same run;
+    ``grid_los``: the scan grid's LoS cache of that run.
+    """
+    t0 = time.perf_counter()
+    sl, sn = scenario.channel.los.sigma_db, scenario.channel.nlos.sigma_db
+    localizer = Localizer(log, scenario, localize_config, seed, grid_los=grid_los)
+    anchors = anchor_training_set(log, scenario)
+    if not joint.joint:
+        channel = train_channel(anchors, sl, sn, channel_config, init=init, prior=prior)
+        return JointFit(channel, localizer.run(channel), None,
+                        {"rounds": 1, "labelled": [], "seconds": time.perf_counter() - t0})
+    confident = [e for e in (previous or []) if e.uncertainty_m is not None and e.uncertainty_m <= joint.confident_m]
+    starts = {e.node: e.position for e in confident}
+    labelled: list[int] | None = None
+    channel, rounds, estimates = init, 0, None
+    while rounds < joint.joint_rounds:
+        nodes = [e.node for e in confident]
+        if nodes == labelled:
+            break  # the channel was fitted on exactly these nodes already
+        labelled = nodes
+        data = anchors if not confident else concatenate(
+            anchors, node_training_set(log, scenario, nodes, [e.position for e in confident]))
+        channel = train_channel(data, sl, sn, channel_config, init=channel, prior=prior)
+        correction = CorrectionPrior.from_data(data, sl, sn, prior)
+        new = localizer.run(channel, correction, previous=starts)
+        rounds += 1
+        moved = math.inf if estimates is None else max(math.dist(a.position, b.position)
+                                                        for a, b in zip(estimates, new))
+        estimates = new
+        starts = {e.node: e.position for e in estimates if e.uncertainty_m <= joint.confident_m}
+        confident = [e for e in estimates if e.uncertainty_m <= joint.confident_m]
+        if moved <= joint.joint_tol_m:
+            break
+    info = {"rounds": rounds, "labelled": [int(k) for k in labelled], "seconds": time.perf_counter() - t0,
+            "correction_sd_100m_db": {"los": correction.sd_at(100.0, True), "nlos": correction.sd_at(100.0, False)}}
+    return JointFit(channel, estimates, correction, info)
+
