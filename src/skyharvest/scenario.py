@@ -22,7 +22,7 @@ from .channel import PathLoss, Radio, SegmentedChannel
 from .city import HEIGHT, X_MAX, X_MIN, Y_MAX, Y_MIN, City, builtin_city, generate_city, load_city
 from .errors import ScenarioError
 
-BUILTIN_SCENARIOS = ("paper",)
+BUILTIN_SCENARIOS = ("paper", "one-anchor-nlos", "wide-tall-anchor", "round-trip", "long-mission")
 
 Pair = Annotated[list[float], Field(min_length=2, max_length=2)]
 PositivePair = Annotated[list[Annotated[float, Field(gt=0)]], Field(min_length=2, max_length=2)]
