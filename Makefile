@@ -5,7 +5,7 @@ BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.installed
 TORCH   := torch==2.13.0
 
-.PHONY: setup demo test bench bench-learn bench-agents bench-sweep bench-all clean
+.PHONY: setup demo test bench bench-learn bench-agents bench-sweep bench-suite bench-all clean
 
 setup: $(STAMP)
 
@@ -35,7 +35,10 @@ bench-agents: setup   # real episodes to 95 %, 10 seeds (~25 min), and our DQN v
 bench-sweep: setup    # 1 vs 2 local workers (~3 min)
 	$(BIN)/python benchmarks/sweep_speedup.py
 
-bench-all: bench bench-learn bench-agents bench-sweep
+bench-suite: setup    # scenario suite: lattice sizes, world-build and DP times over 30 scenarios (~10 s)
+	$(BIN)/python benchmarks/suite_budget.py
+
+bench-all: bench bench-learn bench-agents bench-sweep bench-suite
 
 clean:
 	rm -rf $(VENV) build *.egg-info src/*.egg-info

@@ -196,6 +196,39 @@ def _run_city(args) -> int:
     return 0
 
 
+# ---- scenarios ------------------------------------------------------------------------------------
+def _add_scenarios(sub) -> None:
+    p = sub.add_parser(
+        "scenarios",
+        help="write a suite of N random, valid, diverse scenarios (for generalization benchmarks)",
+        description="Draw N random scenarios (generated Manhattan cities and the EURECOM city, 3-12 nodes with "
+        "1-3 anchors, some beside tall buildings, round trips, channel parameters across published urban "
+        "ranges; the distribution is in the README) and write DIR/sS_000.toml, DIR/sS_000.city.json, ... and "
+        "DIR/suite.json (files, drawn parameters, tags). Same seed, byte-identical files; scenario i does "
+        "not depend on N. Existing files are never overwritten without --force.",
+    )
+    p.add_argument("--n", default="30", metavar="N", help="number of scenarios (>= 1, default 30)")
+    p.add_argument("--seed", default="0", metavar="S", help="random seed (>= 0, default 0)")
+    p.add_argument("--out", required=True, metavar="DIR", help="directory to write the suite into")
+    p.add_argument("--force", action="store_true", help="overwrite the suite's files if they exist")
+    p.set_defaults(run=_run_scenarios)
+
+
+def _run_scenarios(args) -> int:
+    from collections import Counter
+
+    from .experiments.suite import MANIFEST, write_suite
+
+    n = _whole_number("--n", args.n, 1)
+    seed = _whole_number("--seed", args.seed, 0)
+    suite = write_suite(args.out, n, seed, force=args.force)
+    tags = Counter(t for s in suite for t in s.tags)
+    sizes = [s.params["lattice_positions"] for s in suite]
+    print(f"wrote {n} scenarios to {args.out} (manifest {Path(args.out) / MANIFEST}); lattice "
+          f"{min(sizes)}-{max(sizes)} positions; tags: {', '.join(f'{t} {c}' for t, c in sorted(tags.items()))}")
+    return 0
+
+
 # ---- train ----------------------------------------------------------------------------------------
 def _add_train(sub) -> None:
     from .agents.train import METHODS
@@ -368,6 +401,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_oracle(sub)
     _add_localize(sub)
     _add_city(sub)
+    _add_scenarios(sub)
     _add_train(sub)
     _add_sweep(sub)
     _add_report(sub)
