@@ -1,5 +1,5 @@
 """The channel network psi_theta: eq. 16 by hand, recovery of a noise-free channel, the tabulated
-fast path, determinism, the one-class fallback, and the Channel interface."""
+fast path, determinism, the prior where a class has no data, and the Channel interface."""
 
 import math
 
@@ -136,16 +136,23 @@ def test_state_dict_round_trip(paper):
     assert ch.mean_gain_db(d, phi, w).tobytes() == back.mean_gain_db(d, phi, w).tobytes()
 
 
-def test_one_class_fallback_and_no_data(paper):
+def test_a_class_without_data_follows_its_prior_below_the_other(paper):
+    """Only LoS measurements: the NLoS curve is the weak prior's line (-100 dB at 100 m, -32.5 dB/decade by
+    default), decreasing, and below LoS; LoS still fits its data. No data at all is a clear error."""
     data = _small_set(paper)
     only_los = TrainingSet(data.distance[data.los], data.elevation[data.los], data.los[data.los],
                            data.mean[data.los], data.count[data.los], data.ss[data.los])
-    ch = train_channel(only_los, SL, SN, ChannelNetConfig(max_iter=40, inits=1))
-    assert ch.shared_class is True and ch.info["shared_class"] is True
-    d, phi = geometry(np.linspace(0, 500, 20))
-    a = ch.mean_gain_db(d, phi, np.ones(20, bool))
-    assert np.isfinite(a).all()
-    np.testing.assert_array_equal(a, ch.mean_gain_db(d, phi, np.zeros(20, bool)))
+    only_los.extent = (H, 700.0, H)
+    ch = train_channel(only_los, SL, SN, ChannelNetConfig(seed=0))
+    d, phi = geometry(np.linspace(0, 600, 61))
+    nlos = ch.mean_gain_db(d, phi, np.zeros(61, bool))
+    los = ch.mean_gain_db(d, phi, np.ones(61, bool))
+    prior_line = -100.0 - 32.5 * (np.log10(d) - 2.0)
+    assert np.abs(nlos - prior_line).max() < 1.0
+    assert (np.diff(nlos) < 0).all() and (nlos < los).all()
+    err = los - paper.channel.mean_gain_db(d, phi, np.ones(61, bool))
+    assert np.sqrt(np.mean(err[:40] ** 2)) < 0.5  # within the data's 0-400 m
+    assert ch.info["nlos_measurements"] == 0 and ch.info["los_measurements"] == len(only_los.mean)
     np.testing.assert_allclose(ch.sigma_db(np.array([True, False])), [SL, SN])  # classes keep their sigmas
     empty = TrainingSet(*(np.zeros(0) for _ in range(3)), np.zeros(0), np.zeros(0), np.zeros(0))
     with pytest.raises(LearningError):

@@ -49,6 +49,25 @@ class TrainingSet:
         ss = np.bincount(inv, weights=ss_i + n_i * (m_i - mean[inv]) ** 2)
         return TrainingSet(uniq[:, 0], uniq[:, 1], uniq[:, 2].astype(bool), mean, n, ss, self.extent)
 
+    def binned(self, decades: float) -> "TrainingSet":
+        """Cells pooled per class into bins of ``decades`` in log10(d), at their weighted mean distance and
+        elevation. At a fixed UAV altitude and node height, elevation is a function of distance, so the
+        network's input is one-dimensional per class and the bins (a few hundred) replace thousands of
+        cells; within a 0.001-decade bin a 40 dB/decade curve moves 0.04 dB."""
+        keep = self.count > 0
+        d, n, m = self.distance[keep], self.count[keep], self.mean[keep]
+        x = np.log10(d)
+        key = np.column_stack([self.los[keep], np.floor(x / decades)])
+        _, inv = np.unique(key, axis=0, return_inverse=True)
+        inv = inv.reshape(-1)
+        cnt = np.bincount(inv, weights=n)
+        mean = np.bincount(inv, weights=n * m) / cnt
+        ss = np.bincount(inv, weights=self.ss[keep] + n * (m - mean[inv]) ** 2)
+        dist = 10.0 ** (np.bincount(inv, weights=n * x) / cnt)
+        elev = np.bincount(inv, weights=n * self.elevation[keep]) / cnt
+        los = np.bincount(inv, weights=self.los[keep].astype(float)) / np.bincount(inv) > 0.5
+        return TrainingSet(dist, elev, los, mean, cnt, ss, self.extent)
+
     @classmethod
     def from_measurements(cls, distance, elevation, los, gain_db) -> "TrainingSet":
         """One cell per measurement (count 1), e.g. for synthetic data."""

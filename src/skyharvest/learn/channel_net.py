@@ -95,7 +95,7 @@ class ChannelNetConfig:
     max_iter: int = 600  # L-BFGS iterations (per initialisation), or Adam epochs
     lr: float | None = None  # default 1.0 for L-BFGS, 0.01 for Adam
     tolerance: float = 1e-12  # L-BFGS stops when the loss changes less than this
-    history: int = 50  # L-BFGS memory
+    history: int = 20  # L-BFGS memory (50 was measured 2x slower per fit for the same objective)
     inits: int = 1  # networks trained from different initialisations; the lowest objective is kept
     warm_start: bool = True  # later fits (WorldLearner) start from the previous network
     warm_iter: int = 150  # L-BFGS iterations of a warm-started fit
@@ -104,6 +104,7 @@ class ChannelNetConfig:
     ordering: float = 10.0  # penalty on NLoS above LoS
     line: bool = True  # psi = per-class log-distance line (Gaussian prior) + network residual; False: network only
     residual: float = 1e-3  # penalty on the residual's size on the collocation points (line = True)
+    bin_decades: float = 0.001  # pool training cells per class into bins of log10(d) this wide; 0: no pooling
     collocation: int = 64  # points per class on which the roughness is measured
     seed: int = 0
     threads: int = 1
@@ -119,7 +120,7 @@ class ChannelNetConfig:
             raise ValueError("optimizer must be 'lbfgs' or 'adam'")
         if min(self.max_iter, self.threads, self.inits, self.history, self.warm_iter) < 1:
             raise ValueError("max_iter, warm_iter, threads, inits and history must be >= 1")
-        if min(self.roughness, self.monotone, self.ordering, self.residual) < 0 or self.collocation < 3:
+        if min(self.roughness, self.monotone, self.ordering, self.residual, self.bin_decades) < 0 or self.collocation < 3:
             raise ValueError("roughness, monotone, ordering and residual must be >= 0 and collocation >= 3")
 
 
@@ -139,14 +140,15 @@ class _Net(torch.nn.Module):
         # Per class (row 0 NLoS, 1 LoS): level at 100 m and slope per decade, in normalised target units.
         self.line = torch.nn.Parameter(torch.zeros(2, 2, dtype=torch.float64), requires_grad=config.line)
 
-    def residual(self, x):
-        return self.body(x[..., :3]).squeeze(-1)
-
-    def forward(self, x):
-        """x (..., 4): standardised distance feature and phi, the LoS flag, log10(d) - 2."""
+    def parts(self, x):
+        """(network residual, line) for x (..., 4): standardised distance feature and phi, LoS flag, log10(d) - 2."""
         w = x[..., 2:3]
         c = w * self.line[1] + (1.0 - w) * self.line[0]
-        return self.residual(x) + c[..., 0] + c[..., 1] * x[..., 3]
+        return self.body(x[..., :3]).squeeze(-1), c[..., 0] + c[..., 1] * x[..., 3]
+
+    def forward(self, x):
+        residual, line = self.parts(x)
+        return residual + line
 
 
 def _init_linear(lin: torch.nn.Linear, act: str, generator: torch.Generator) -> None:
@@ -250,9 +252,9 @@ def train_channel(data: TrainingSet, sigma_los: float, sigma_nlos: float,
     normalisation, ``config.warm_iter`` iterations), when it has the same architecture.
     """
     t0 = time.perf_counter()
-    data = data.merged()
     if not data.count.sum() > 0:
         raise LearningError("no measurement to learn the channel from")
+    data = data.binned(config.bin_decades) if config.bin_decades > 0 else data.merged()
     d, phi, w, m, n = data.distance, data.elevation, data.los, data.mean, data.count
     if not (np.isfinite(d).all() and np.isfinite(phi).all() and np.isfinite(m).all() and (d > 0).all()):
         raise LearningError("measurements must have finite gains and positive distances")
@@ -354,13 +356,18 @@ def _objective(net, x, y, wt, config: ChannelNetConfig, colloc: _Collocation):
     """Normalised weighted squared error (eq. 16 without its constants), the lines' prior, and the
     residual, roughness, monotonicity and ordering penalties on the collocation points."""
 
+    both = torch.cat([x, colloc.x])  # one pass of the network over the data and the collocation points
+    n = len(x)
+
     def loss_fn():
-        loss = (wt * (net(x) - y) ** 2).sum()
-        yc = net(colloc.x).reshape(2, -1)
+        residual, line = net.parts(both)
+        pred = residual + line
+        loss = (wt * (pred[:n] - y) ** 2).sum()
+        yc = pred[n:].reshape(2, -1)
         if config.line:
             loss = loss + (colloc.line_prec * (net.line - colloc.line_mean) ** 2).sum()
             if config.residual > 0:
-                loss = loss + config.residual * (net.residual(colloc.x) ** 2).mean()
+                loss = loss + config.residual * (residual[n:] ** 2).mean()
         slope = (yc[:, 1:] - yc[:, :-1]) / colloc.h
         if config.roughness > 0:
             # second derivative on a non-uniform grid: 2 (s1 - s0) / (h1 + h0), s = slopes

@@ -58,11 +58,12 @@ class JointFit:
 def learn_jointly(log, scenario, channel_config: ChannelNetConfig = ChannelNetConfig(),
                   localize_config: LocalizeConfig = LocalizeConfig(), joint: JointConfig = JointConfig(),
                   prior: ChannelPrior = ChannelPrior(), seed: int = 0, init: LearnedChannel | None = None,
-                  previous: list[NodeEstimate] | None = None, grid_los: GridLos | None = None) -> JointFit:
+                  previous: list[NodeEstimate] | None = None, labelled_before: list[int] | None = None,
+                  grid_los: GridLos | None = None) -> JointFit:
     """The learned channel, every unknown node's estimate with its posterior, and the channel's uncertainty.
 
-    ``init``: the channel to fine-tune; ``previous``: the estimates of an earlier log of the same run;
-    ``grid_los``: the scan grid's LoS cache of that run.
+    ``init``: the channel to fine-tune; ``previous``: the estimates of an earlier log of the same run and
+    ``labelled_before`` the nodes its channel was fitted on; ``grid_los``: the scan grid's LoS cache.
     """
     t0 = time.perf_counter()
     sl, sn = scenario.channel.los.sigma_db, scenario.channel.nlos.sigma_db
@@ -72,7 +73,13 @@ def learn_jointly(log, scenario, channel_config: ChannelNetConfig = ChannelNetCo
         channel = train_channel(anchors, sl, sn, channel_config, init=init, prior=prior)
         return JointFit(channel, localizer.run(channel), None,
                         {"rounds": 1, "labelled": [], "seconds": time.perf_counter() - t0})
-    confident = [e for e in (previous or []) if e.uncertainty_m is not None and e.uncertainty_m <= joint.confident_m]
+    def pick(estimates, before):
+        # hysteresis: a labelled node stays labelled up to twice the threshold, so a node whose uncertainty
+        # hovers at the threshold does not cost a refit every time
+        return [e for e in estimates if e.uncertainty_m is not None
+                and e.uncertainty_m <= joint.confident_m * (2.0 if e.node in before else 1.0)]
+
+    confident = pick(previous or [], set(labelled_before or []))
     starts = {e.node: e.position for e in confident}
     labelled: list[int] | None = None
     channel, rounds, estimates = init, 0, None
@@ -90,8 +97,8 @@ def learn_jointly(log, scenario, channel_config: ChannelNetConfig = ChannelNetCo
         moved = math.inf if estimates is None else max(math.dist(a.position, b.position)
                                                         for a, b in zip(estimates, new))
         estimates = new
-        starts = {e.node: e.position for e in estimates if e.uncertainty_m <= joint.confident_m}
-        confident = [e for e in estimates if e.uncertainty_m <= joint.confident_m]
+        confident = pick(estimates, set(labelled))
+        starts = {e.node: e.position for e in confident}
         if moved <= joint.joint_tol_m:
             break
     info = {"rounds": rounds, "labelled": [int(k) for k in labelled], "seconds": time.perf_counter() - t0,

@@ -99,6 +99,7 @@ class WorldLearner:
         self.node_estimates: list[NodeEstimate] = []
         self.correction: CorrectionPrior | None = None
         self.updates = 0
+        self.labelled: list[int] = []  # unknown nodes the channel was last fitted on (joint learning)
         self._grid_los = None  # the scan grid's LoS to measured points, kept across updates (a cache)
 
     @property
@@ -124,8 +125,10 @@ class WorldLearner:
             self._grid_los = GridLos(self.scenario, scan_grid(self.scenario, self.config.localize, self.seed))
         fit = learn_jointly(log, self.scenario, self.config.channel, self.config.localize, self.config.joint,
                             self.config.prior, seed=self.seed, init=self.channel if warm else None,
-                            previous=self.node_estimates if warm else None, grid_los=self._grid_los)
+                            previous=self.node_estimates if warm else None,
+                            labelled_before=self.labelled if warm else None, grid_los=self._grid_los)
         self.channel, self.node_estimates, self.correction = fit.channel, fit.estimates, fit.correction
+        self.labelled = list(fit.info["labelled"])
         self.updates += 1
         return self.world()
 
@@ -138,6 +141,7 @@ class WorldLearner:
         return {
             "seed": self.seed,
             "updates": self.updates,
+            "labelled": list(self.labelled),
             "channel": None if self.channel is None else self.channel.state_dict(),
             "correction": None if self.correction is None else self.correction.precision.copy(),
             "estimates": [{"node": e.node, "position": np.asarray(e.position, dtype=float).copy(),
@@ -150,6 +154,7 @@ class WorldLearner:
     def load_state_dict(self, d: dict) -> None:
         self.seed = int(d["seed"])
         self.updates = int(d["updates"])
+        self.labelled = [int(k) for k in d.get("labelled", [])]
         self.channel = None if d["channel"] is None else LearnedChannel.from_state_dict(d["channel"])
         self.correction = None if d.get("correction") is None else CorrectionPrior(np.asarray(d["correction"], float))
         self.node_estimates = [

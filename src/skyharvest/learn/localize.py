@@ -71,7 +71,7 @@ from .pso import PSOConfig, pso
 class LocalizeConfig:
     grid_step: float = 10.0  # spacing of the coarse global scan (m); its offset is drawn from the seed
     n_starts: int = 2  # best well-separated coarse points, each refined and then searched by its own swarm
-    start_separation: float = 30.0  # minimum distance between two starts (m)
+    start_separation: float = 15.0  # minimum distance between two starts (m); starts are distinct local minima
     zoom: tuple[float, ...] = (2.0, 0.5, 0.125)  # local scans around each start, each over +- the previous step
     seed_spread: float = 0.5  # s.d. of the particles around their (zoomed) start (m)
     scan_cap: float | None = 9.0  # robust truncation (sigma^2 units) of the coarse scan's misfit; None: exact
@@ -294,7 +294,11 @@ class NodeObjective:
             resid = r - coef[:, 0:1] - coef[:, 1:2] * x
             mis = self.weight[z] * resid**2
             if cap is not None:
-                mis = np.minimum(mis, self.count * cap)
+                # robust: refit the correction on the points it explains (one reweighting step), so a few
+                # misclassified links near a building edge do not drag it, then truncate as without it
+                coef, occam = self._correction(mask & (mis <= self.count * cap), r, x, z)
+                resid = r - coef[:, 0:1] - coef[:, 1:2] * x
+                mis = np.minimum(self.weight[z] * resid**2, self.count * cap)
             # the correction's prior cost c' P c completes the marginal: R - t'(S+P)^-1 t = min_c |r - Xc|^2 + c'Pc
             prior_cost = np.einsum("ci,ij,cj->c", coef, self.correction.precision[z], coef)
             total += (mask * (mis + self.scatter[z])).sum(axis=1) + prior_cost + occam
@@ -326,9 +330,28 @@ class NodeObjective:
         return total / max(self.n_measurements, 1)
 
 
-def _pick_starts(cands: np.ndarray, vals: np.ndarray, n: int, separation: float) -> np.ndarray:
-    """Up to n best candidates, each at least ``separation`` from the ones already picked."""
+def local_minima(grid: np.ndarray, vals: np.ndarray, step: float) -> np.ndarray:
+    """Which points of a regular grid (missing points allowed) are no worse than any of their 8 neighbours."""
+    ij = np.rint((grid - grid.min(axis=0)) / step).astype(int)
+    nx, ny = ij.max(axis=0) + 1
+    dense = np.full((nx + 2, ny + 2), np.inf)
+    dense[ij[:, 0] + 1, ij[:, 1] + 1] = np.where(np.isfinite(vals), vals, np.inf)
+    core = dense[1:-1, 1:-1]
+    ok = np.isfinite(core)
+    for di in (-1, 0, 1):
+        for dj in (-1, 0, 1):
+            if di or dj:
+                ok &= core <= dense[1 + di : nx + 1 + di, 1 + dj : ny + 1 + dj]
+    return ok[ij[:, 0], ij[:, 1]]
+
+
+def _pick_starts(cands: np.ndarray, vals: np.ndarray, n: int, separation: float,
+                 minima: np.ndarray | None = None) -> np.ndarray:
+    """Up to n best candidates, each at least ``separation`` from the ones already picked; with ``minima``,
+    local minima first (one start per basin: the best few points of one wide basin are no alternatives)."""
     order = np.argsort(vals, kind="stable")
+    if minima is not None:
+        order = np.concatenate([order[minima[order]], order[~minima[order]]])
     chosen: list[int] = []
     for i in order:
         if not np.isfinite(vals[i]):
@@ -387,8 +410,8 @@ class Localizer:
 
     def run(self, channel: LearnedChannel, correction: CorrectionPrior | None = None,
             previous: dict | None = None) -> list[NodeEstimate]:
-        """Every node's estimate; ``previous``: node -> an earlier estimate of it, searched from when it was
-        confident and still in the basin the scan finds (the global multi-start search otherwise)."""
+        """Every node's estimate; ``previous``: node -> an earlier (confident) estimate of it, searched from
+        as well as the scan's starts."""
         if len(self.nodes) == 0:
             return []
         lx, ly = self.scenario.city.size
@@ -406,48 +429,56 @@ class Localizer:
                             channel.sigma_los, channel.sigma_nlos, self.scenario.los_index, self.altitude,
                             self.node_height, correction, config.chunk)
         scan = obj.values(self.grid, self.grid_los[:, have], cap=config.scan_cap)
-        starts = _pick_starts(self.grid, scan, config.n_starts, config.start_separation)
-        if previous is not None and math.dist(previous, starts[0]) <= 2.0 * config.grid_step:
-            starts = np.asarray(previous, dtype=float)[None]
+        minima = local_minima(self.grid, scan, config.grid_step)
+        starts = _pick_starts(self.grid, scan, config.n_starts, config.start_separation, minima)
+        if previous is not None:  # an extra start: the basin it found before, whatever the scan ranks first
+            starts = np.vstack([np.asarray(previous, dtype=float)[None], starts])
         rng = np.random.default_rng(np.random.SeedSequence([self.seed, k]))
-        best_x, best_f = starts[0], float(obj.values(starts[:1])[0])
         n = config.pso.n_particles
         lo, hi = np.zeros(2), np.asarray(self.scenario.city.size, dtype=float)
+        # zoom: local scans ever finer around each start (each grid is anchored at the best point so far,
+        # so it contains it); then one swarm, seeded at the best zoomed start, refines it
+        basins = []  # (zoomed point, exact value) per start
         for s in starts:
-            # zoom: local scans ever finer around the best point so far (each grid is anchored at that
-            # point, so it contains it), then a swarm seeded at the result
+            f_s = float(obj.values(s[None])[0])
             half = config.grid_step
             for step in config.zoom:
                 local = fmap.grid(step, offset=s, lower=s - half, upper=s + half)
                 lv = obj.values(local)
-                s, half = local[int(np.argmin(lv))], step
-                if lv.min() < best_f:
-                    best_x, best_f = s, float(lv.min())
-            init = s + config.seed_spread * rng.standard_normal((n, 2))
-            init[0] = s
-            init = fmap.project(np.clip(init, lo, hi), np.repeat(s[None], n, axis=0))
-            res = pso(obj, lo, hi, rng, config.pso, init=init, constraint=fmap.project)
-            if res.f < best_f:
-                best_x, best_f = res.x, res.f
+                if lv.min() < f_s:
+                    s, f_s = local[int(np.argmin(lv))], float(lv.min())
+                half = step
+            basins.append((s, f_s))
+        basins.sort(key=lambda b: b[1])
+        s, best_f = basins[0]
+        init = s + config.seed_spread * rng.standard_normal((n, 2))
+        init[0] = s
+        init = fmap.project(np.clip(init, lo, hi), np.repeat(s[None], n, axis=0))
+        res = pso(obj, lo, hi, rng, config.pso, init=init, constraint=fmap.project)
+        best_x, best_f = (res.x, res.f) if res.f < best_f else (s, best_f)
         best_x = np.asarray(best_x, dtype=float).copy()
         tempering = max(1.0, obj.fit_chi2(best_x))
-        posterior = self._posterior(obj, scan, best_x, tempering)
+        # other basins enter the posterior where their weight is not negligible
+        others = [b for b, f in basins[1:] if (f - best_f) / (2.0 * tempering) < 30.0]
+        posterior = self._posterior(obj, scan, [best_x] + others, tempering)
         return NodeEstimate(k, best_x, float(best_f), obj.n_measurements, seconds=time.perf_counter() - t0,
                             uncertainty_m=posterior.rms_distance(best_x), posterior=posterior, tempering=tempering)
 
-    def _posterior(self, obj: NodeObjective, scan: np.ndarray, center: np.ndarray, tempering: float) -> NodePosterior:
-        """Scan points beyond 1.5 grid steps keep their tempered weights; the mass within goes to a fine
-        local grid around the estimate, weighted by the exact objective."""
-        g = self.config.grid_step
-        radius = 1.5 * g
-        wg = posterior_weights(scan, tempering)
-        far = np.hypot(*(self.grid - center).T) > radius
-        local = self.fmap.grid(self.config.posterior_step, offset=center, lower=center - radius,
-                               upper=center + radius)
-        wl = posterior_weights(obj.values(local), tempering) * (1.0 - wg[far].sum())
+    def _posterior(self, obj: NodeObjective, scan: np.ndarray, basins: list, tempering: float) -> NodePosterior:
+        """A fine local grid (exact objective) around the estimate and every other refined start, and the
+        scan's points farther than one grid step from all of them (robust objective, which never exceeds
+        the exact one: their weight errs on the broad side). One tempered weighting over all of them."""
+        g, step = self.config.grid_step, self.config.posterior_step
+        centers = [np.asarray(basins[0], dtype=float)]
+        for b in basins[1:]:
+            if all(math.dist(b, c) > g for c in centers):
+                centers.append(np.asarray(b, dtype=float))
+        local = np.vstack([self.fmap.grid(step, offset=c, lower=c - g, upper=c + g) for c in centers])
+        far = np.all([np.hypot(*(self.grid - c).T) > g for c in centers], axis=0)
         points = np.vstack([self.grid[far], local])
-        weights = np.concatenate([wg[far], wl])
-        half = np.concatenate([np.full(int(far.sum()), g / 2), np.full(len(local), self.config.posterior_step / 2)])
+        values = np.concatenate([scan[far], obj.values(local)])
+        weights = posterior_weights(values, tempering)
+        half = np.concatenate([np.full(int(far.sum()), g / 2), np.full(len(local), step / 2)])
         keep = weights > 1e-12 * weights.max()
         return NodePosterior(points[keep], weights[keep] / weights[keep].sum(), half[keep])
 

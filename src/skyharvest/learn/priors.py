@@ -35,9 +35,10 @@ class ChannelPrior:
     nlos_gain_100m_sd: float = 15.0
     nlos_slope_db: float = -32.5
     nlos_slope_sd: float = 7.5
-    # Model error kept however much data a class has: the learned curve's error beyond its data (and the
-    # truth's departure from any smooth curve) is not covered by the data's information.
-    floor_level_db: float = 1.0
+    # Model error kept however much data a class has, as a line centred on the class's data: a level error
+    # there (the truth's departure from a smooth curve) and a slope error that grows with the distance from
+    # the data (extrapolation), neither of which the data's information covers.
+    floor_level_db: float = 0.25
     floor_slope_db: float = 2.0
 
     def __post_init__(self):
@@ -77,11 +78,14 @@ class CorrectionPrior:
     def from_data(cls, data, sigma_los: float, sigma_nlos: float, prior: ChannelPrior) -> "CorrectionPrior":
         """Posterior precision of the correction after the data the channel was fitted to."""
         prec = np.zeros((2, 2, 2))
-        floor = np.diag([prior.floor_level_db**2, prior.floor_slope_db**2])
+        fl2, fs2 = prior.floor_level_db**2, prior.floor_slope_db**2
         for z, sig in ((0, sigma_nlos), (1, sigma_los)):
             m = data.los == bool(z)
-            post = prior.precision(bool(z)) + information(data.distance[m], data.count[m], sig)
-            prec[z] = np.linalg.inv(np.linalg.inv(post) + floor)
+            info = information(data.distance[m], data.count[m], sig)
+            xbar = info[0, 1] / info[0, 0] if info[0, 0] > 0 else 0.0
+            # a' + b' (x - xbar) with a' ~ N(0, fl2), b' ~ N(0, fs2), written as a + b x
+            floor = np.array([[fl2 + fs2 * xbar**2, -fs2 * xbar], [-fs2 * xbar, fs2]])
+            prec[z] = np.linalg.inv(np.linalg.inv(prior.precision(bool(z)) + info) + floor)
         return cls(prec)
 
     def covariance(self, tempering: float = 1.0) -> np.ndarray:
