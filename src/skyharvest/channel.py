@@ -23,6 +23,15 @@ class Channel(Protocol):
     def sigma_db(self, los: np.ndarray) -> np.ndarray: ...
 
 
+class PositionalChannel(Protocol):
+    """A channel known only at positions (the ray-traced one, ``raytracing.py``): a world asks it for the
+    (U, K) table of mean gains between its UAV sample points and its nodes, given their LoS flags."""
+
+    def link_gains_db(self, uav_xyz: np.ndarray, nodes_xyz: np.ndarray, los: np.ndarray) -> np.ndarray: ...
+
+    def sigma_db(self, los: np.ndarray) -> np.ndarray: ...
+
+
 @dataclass(frozen=True)
 class PathLoss:
     """One propagation segment: g = beta_db - 10 alpha log10(d), shadowing N(0, sigma_db^2)."""

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -14,6 +15,11 @@ EXIT_USAGE = 2
 
 def _print_json(obj) -> None:
     sys.stdout.write(json.dumps(obj) + "\n")
+
+
+def _add_no_cache(p) -> None:
+    p.add_argument("--no-cache", action="store_true", help="trace ray-traced worlds again: neither read nor "
+                   "write the ray-tracing cache (also: SKYHARVEST_NO_CACHE=1)")
 
 
 def _check_png(path: str | None, force: bool) -> None:
@@ -40,6 +46,7 @@ def _add_oracle(sub) -> None:
                    help="print one JSON object {optimal_expected_data, actions, trajectory} on stdout")
     p.add_argument("--plot", metavar="FILE.png", help="draw the city, nodes and optimal trajectory (Fig. 2 style)")
     p.add_argument("--force", action="store_true", help="overwrite an existing --plot file")
+    _add_no_cache(p)
     p.set_defaults(run=_run_oracle)
 
 
@@ -89,6 +96,7 @@ def _add_localize(sub) -> None:
     p.add_argument("--force", action="store_true", help="overwrite an existing --plot or --save-log file")
     p.add_argument("--save-log", metavar="FILE.npz", help="write every measurement (earlier --log ones included)")
     p.add_argument("--log", metavar="FILE.npz", help="add the measurements of an earlier --save-log of this scenario")
+    _add_no_cache(p)
     p.set_defaults(run=_run_localize)
 
 
@@ -221,6 +229,7 @@ def _add_train(sub) -> None:
     p.add_argument("--tensorboard", action="store_true", help="also write TensorBoard scalars to OUT/tb "
                    "(needs the tensorboard extra); OUT/events.jsonl is always written")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    _add_no_cache(p)
     p.set_defaults(run=_run_train)
 
 
@@ -293,6 +302,7 @@ def _add_sweep(sub) -> None:
     p.add_argument("--config", metavar="FILE.toml", help="training settings (see `skyharvest config`)")
     p.add_argument("--tensorboard", action="store_true", help="TensorBoard scalars per run in DIR/work/RUN/tb")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    _add_no_cache(p)
     p.set_defaults(run=_run_sweep)
 
 
@@ -318,6 +328,7 @@ def _add_report(sub) -> None:
                        "real episodes to 95 % and final scores per method.")
     p.add_argument("dir", metavar="DIR", help="sweep directory")
     p.add_argument("--report-dir", metavar="OUT", help="where to write (default DIR/report)")
+    _add_no_cache(p)
     p.set_defaults(run=_run_report)
 
 
@@ -379,6 +390,10 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    if getattr(args, "no_cache", False):
+        from .gain_cache import ENV_DISABLE
+
+        os.environ[ENV_DISABLE] = "1"  # inherited by local sweep workers
     try:
         return args.run(args)
     except SkyharvestError as exc:

@@ -13,16 +13,18 @@ from dataclasses import dataclass
 from functools import cached_property
 from importlib import resources
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Annotated, Literal, Union
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import (BaseModel, ConfigDict, Discriminator, Field, Tag, ValidationError, field_validator,
+                      model_validator)
 
 from .channel import PathLoss, Radio, SegmentedChannel
 from .city import HEIGHT, X_MAX, X_MIN, Y_MAX, Y_MIN, City, builtin_city, generate_city, load_city
 from .errors import ScenarioError
 
-BUILTIN_SCENARIOS = ("paper",)
+BUILTIN_SCENARIOS = ("paper", "paper-raytraced")
+CHANNEL_MODELS = ("segmented", "raytraced")
 
 Pair = Annotated[list[float], Field(min_length=2, max_length=2)]
 PositivePair = Annotated[list[Annotated[float, Field(gt=0)]], Field(min_length=2, max_length=2)]
@@ -103,11 +105,103 @@ class SegmentSpec(_Strict):
 
 
 class ChannelSpec(_Strict):
+    # model is left out of dumps, so the measurement-log fingerprint of a segmented scenario is unchanged
+    model: Literal["segmented"] = Field("segmented", exclude=True)
     tx_power_dbm: float
     noise_dbm: float
     node_height: float = Field(0.0, ge=0)
     los: SegmentSpec
     nlos: SegmentSpec
+
+    @model_validator(mode="before")
+    @classmethod
+    def _no_raytracing(cls, data):
+        if isinstance(data, dict) and "raytracing" in data:
+            raise ValueError('raytracing: needs [channel] model = "raytraced"')
+        return data
+
+
+class ShadowingSpec(_Strict):
+    """A LoS class of the ray-traced channel: only its shadowing spread, the mean gain is ray-traced."""
+
+    sigma_db: float = Field(gt=0)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _no_path_loss(cls, data):
+        if isinstance(data, dict):
+            for key in ("alpha", "beta_db"):
+                if key in data:
+                    raise ValueError(f"{key}: a ray-traced channel has no alpha or beta_db (give only sigma_db)")
+        return data
+
+
+class MaterialsSpec(_Strict):
+    buildings: str = "concrete"  # ITU-R P.2040 names, as in Sionna RT (raytracing.ITU_MATERIALS)
+    ground: str = "medium_dry_ground"
+
+
+class RayTracingSpec(_Strict):
+    """[channel.raytracing]: how the true mean gains are ray-traced (meaning: raytracing.py)."""
+
+    frequency_ghz: float = Field(2.4, gt=0)
+    max_depth: int = Field(3, ge=0, le=8)  # interactions per ray (reflections, transmissions)
+    ground: bool = True
+    diffraction: bool = True  # first-order diffraction at building edges
+    refraction: bool = False  # transmission through walls
+    samples: int = Field(4_000_000, ge=1_000, le=1_000_000_000)  # rays per node
+    seed: int = Field(0, ge=0, le=2**31 - 1)
+    cell_size: float | None = Field(None, gt=0)  # metres; default uav.step / uav.samples_per_step
+    smoothing_m: float = Field(5.0, ge=0)  # sd of the Gaussian window over the radio map
+    wall_thickness: float = Field(0.2, gt=0)  # metres
+    floor_db: float = -150.0  # gain of a link with no ray at all
+    materials: MaterialsSpec = MaterialsSpec()
+
+    def cell(self, uav: UavSpec) -> float:
+        """Radio-map cell side: ``cell_size``, or the spacing of the sample points."""
+        return self.cell_size or uav.step / uav.samples_per_step
+
+    @model_validator(mode="after")
+    def _materials_at_frequency(self):
+        from .raytracing import material_problem
+
+        for key in ("buildings", "ground") if self.ground else ("buildings",):
+            problem = material_problem(getattr(self.materials, key), self.frequency_ghz)
+            if problem:
+                raise ValueError(f"materials.{key}: {problem}")
+        return self
+
+
+class RayTracedChannelSpec(_Strict):
+    model: Literal["raytraced"]
+    tx_power_dbm: float
+    noise_dbm: float
+    node_height: float = Field(0.0, ge=0)
+    los: ShadowingSpec
+    nlos: ShadowingSpec
+    raytracing: RayTracingSpec = RayTracingSpec()
+
+    @model_validator(mode="after")
+    def _above_ground(self):
+        if self.raytracing.ground and not self.node_height > 0:
+            raise ValueError(f"node_height: must be > 0 with a ground plane (channel.raytracing.ground = true) "
+                             f"(got {self.node_height:g})")
+        return self
+
+
+def _channel_model(value) -> str:
+    if isinstance(value, dict):
+        return value.get("model", "segmented")
+    return getattr(value, "model", "segmented")
+
+
+class MapErrorsSpec(_Strict):
+    """[map_errors]: how the 3D map the UAV knows differs from the true city (meaning: map_errors.py)."""
+
+    height_sd: float = Field(0.0, ge=0)  # metres of Gaussian noise on each building's height
+    missing: float = Field(0.0, ge=0, le=1)  # fraction of the true buildings absent from the map
+    added: float = Field(0.0, ge=0, le=1)  # phantom buildings, as a fraction of the true count
+    seed: int = Field(0, ge=0)
 
 
 class NodeSpec(_Strict):
@@ -123,9 +217,19 @@ class SafetySpec(_Strict):
 class ScenarioSpec(_Strict):
     city: CitySpec
     uav: UavSpec
-    channel: ChannelSpec
+    channel: Annotated[Union[Annotated[ChannelSpec, Tag("segmented")],
+                             Annotated[RayTracedChannelSpec, Tag("raytraced")]], Discriminator(_channel_model)]
     nodes: Annotated[list[NodeSpec], Field(min_length=1)]
     safety: SafetySpec = SafetySpec()
+    map_errors: MapErrorsSpec | None = None
+
+    @model_validator(mode="before")
+    @classmethod
+    def _known_model(cls, data):
+        ch = data.get("channel") if isinstance(data, dict) else None
+        if isinstance(ch, dict) and "model" in ch and ch["model"] not in CHANNEL_MODELS:
+            raise ValueError(f"channel.model: must be \"segmented\" or \"raytraced\" (got {_got(ch['model'])})")
+        return data
 
     @field_validator("nodes")
     @classmethod
@@ -161,8 +265,22 @@ class Scenario:
         return Radio(c.tx_power_dbm, c.noise_dbm)
 
     @property
-    def channel(self) -> SegmentedChannel:
+    def raytraced(self) -> bool:
+        return self.spec.channel.model == "raytraced"
+
+    @property
+    def channel(self):
+        """The true channel: ``SegmentedChannel``, or ``raytracing.RayTracedChannel`` (model = "raytraced")."""
+        return self.true_channel()
+
+    def true_channel(self, cache: bool | None = None):
+        """``channel``; ``cache``: read and write the ray-tracing cache (None: unless SKYHARVEST_NO_CACHE)."""
         c = self.spec.channel
+        if c.model == "raytraced":
+            from .raytracing import RayTracedChannel
+
+            return RayTracedChannel(self.city, c.raytracing, c.los.sigma_db, c.nlos.sigma_db,
+                                    anchor=tuple(self.uav.start), cell_size=c.raytracing.cell(self.uav), cache=cache)
         return SegmentedChannel(PathLoss(**c.los.model_dump()), PathLoss(**c.nlos.model_dump()))
 
     @property
@@ -179,11 +297,34 @@ class Scenario:
 
         return LosIndex(self.city)
 
-    def world(self):
-        """The true world: true node positions and the true channel."""
+    @cached_property
+    def uav_city(self) -> City:
+        """The 3D map the UAV knows: the true city itself unless [map_errors] perturbs it (map_errors.py).
+
+        The truth (LoS class, gains, scoring) always uses ``city``; what the UAV infers or plans from its map
+        (the learner's LoS split, the feasible node positions, the learned world) uses this.
+        """
+        if self.spec.map_errors is None:
+            return self.city
+        from .map_errors import uav_map
+
+        return uav_map(self.city, self.spec.map_errors, anchors_xy=self.nodes_xy[self.known],
+                       node_height=self.node_height, altitude=self.uav.altitude)
+
+    @cached_property
+    def uav_los_index(self):
+        """Exact LoS against ``uav_city`` (the very ``los_index`` when the map is the true city)."""
+        if self.uav_city is self.city:
+            return self.los_index
+        from .geometry import LosIndex
+
+        return LosIndex(self.uav_city)
+
+    def world(self, cache: bool | None = None):
+        """The true world: true node positions and the true channel (``cache``: see ``true_channel``)."""
         from .world import World
 
-        return World.from_scenario(self)
+        return World.from_scenario(self, channel=self.true_channel(cache) if cache is not None else None)
 
 
 def _format_loc(loc: tuple) -> str:
@@ -203,7 +344,10 @@ def _got(value: object, limit: int = 80) -> str:
 
 def _first_error(exc: ValidationError) -> str:
     err = exc.errors()[0]
-    loc = _format_loc(tuple(p for p in err["loc"] if not str(p).startswith("function-")))
+    parts = tuple(err["loc"])
+    if len(parts) > 1 and parts[0] == "channel" and parts[1] in CHANNEL_MODELS:
+        parts = parts[:1] + parts[2:]  # the union's tag is not a key of the file
+    loc = _format_loc(tuple(p for p in parts if not str(p).startswith("function-")))
     kind, ctx, value = err["type"], err.get("ctx") or {}, err.get("input")
     msg = err["msg"]
     if msg.startswith("Value error, "):
@@ -280,7 +424,13 @@ def scenario_from_dict(raw: dict, origin: str = "scenario", base: Path | None = 
         raise ScenarioError(f"{origin}: {_one_line(_first_error(exc))}") from None
     city = _load_city(spec.city, origin, base)
     _check_against_city(spec, city, origin)
-    return Scenario(spec, city, origin)
+    scenario = Scenario(spec, city, origin)
+    if spec.map_errors is not None:
+        try:
+            _ = scenario.uav_city  # drawn now, so a map-error problem is refused at load time
+        except ScenarioError as exc:
+            raise ScenarioError(f"{origin}: {exc}") from None
+    return scenario
 
 
 def _load_city(c: CitySpec, origin: str, base: Path | None) -> City:
@@ -335,6 +485,16 @@ def _check_against_city(spec: ScenarioSpec, city: City, origin: str) -> None:
             fail(f"nodes[{i}].position: {n.position} is inside a building (on a wall between touching buildings)")
     if not math.isfinite(u.battery):
         fail("uav.battery: must be finite")
+    if spec.channel.model == "raytraced":
+        from .raytracing import MAX_CELLS, margin_cells
+
+        rt = spec.channel.raytracing
+        cell = rt.cell(u)
+        margin = 2 * margin_cells(rt.smoothing_m, cell) + 2
+        cells = (lx / cell + margin) * (ly / cell + margin)
+        if cells > MAX_CELLS:
+            fail(f"channel.raytracing.cell_size: {cell:g} m gives about {cells:,.0f} radio-map cells per node "
+                 f"over the map (at most {MAX_CELLS:,})")
 
 
 def _inside_union(city: City, xy: np.ndarray, z: float) -> bool:

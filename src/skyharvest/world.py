@@ -13,7 +13,7 @@ from functools import cached_property
 
 import numpy as np
 
-from .channel import Channel, Radio, expected_rate, link_geometry, rate_from_snr_db
+from .channel import Channel, PositionalChannel, Radio, expected_rate, link_geometry, rate_from_snr_db
 from .city import City
 
 # Actions in SPEC order: 0 hover, 1 right, 2 left, 3 up, 4 down.
@@ -110,7 +110,7 @@ class World:
         nodes_xy: np.ndarray,
         known: np.ndarray,
         node_height: float,
-        channel: Channel,
+        channel: Channel | PositionalChannel,
         radio: Radio,
         los_index=None,
         name: str = "world",
@@ -133,11 +133,16 @@ class World:
         self._tabulate()
 
     @classmethod
-    def from_scenario(cls, scenario, nodes_xy=None, channel=None, name: str = "true world") -> "World":
-        """The true world of a scenario, or the same scenario with other node positions or channel."""
+    def from_scenario(cls, scenario, nodes_xy=None, channel=None, name: str = "true world",
+                      uav_map: bool = False) -> "World":
+        """The true world of a scenario, or the same scenario with other node positions or channel.
+
+        ``uav_map``: LoS against the map the UAV knows (``scenario.uav_city``) instead of the true city: the
+        world the UAV believes in (a learned world). Both are the same city without [map_errors].
+        """
         u = scenario.uav
         return cls(
-            city=scenario.city,
+            city=scenario.uav_city if uav_map else scenario.city,
             lattice=Lattice(tuple(u.start), tuple(u.end), u.step, scenario.city.size),
             altitude=u.altitude,
             samples_per_step=u.samples_per_step,
@@ -147,7 +152,7 @@ class World:
             node_height=scenario.node_height,
             channel=scenario.channel if channel is None else channel,
             radio=scenario.radio,
-            los_index=scenario.los_index,
+            los_index=scenario.uav_los_index if uav_map else scenario.los_index,
             name=name,
         )
 
@@ -181,7 +186,11 @@ class World:
         self.los = self.los_index.los_matrix(uav, nodes)  # (U, K)
         d, phi = link_geometry(uav[:, None, :], nodes[None, :, :])
         self.distance, self.elevation = d, phi
-        self.mean_gain_db = np.asarray(self.channel.mean_gain_db(d, phi, self.los), dtype=float)
+        link_gains = getattr(self.channel, "link_gains_db", None)
+        if link_gains is not None:  # a channel known only at positions (ray tracing) tabulates itself
+            self.mean_gain_db = np.asarray(link_gains(uav, nodes, self.los), dtype=float)
+        else:
+            self.mean_gain_db = np.asarray(self.channel.mean_gain_db(d, phi, self.los), dtype=float)
         self.sigma_db = np.broadcast_to(np.asarray(self.channel.sigma_db(self.los), dtype=float), d.shape)
         self.expected_rate = expected_rate(self.mean_gain_db, self.sigma_db, self.radio)  # (U, K)
         per_point = self.expected_rate.mean(axis=1)  # (1/K) sum_k

@@ -158,7 +158,7 @@ def anchor_training_set(log, scenario) -> TrainingSet:
         raise LearningError("no measurement of any anchor node: fly at least one step before learning")
     uav = np.column_stack([points, np.full(len(points), scenario.uav.altitude)])
     nodes = np.column_stack([scenario.nodes_xy[anchors], np.full(len(anchors), scenario.node_height)])
-    los = scenario.los_index.los_matrix(uav, nodes)  # (U, A)
+    los = scenario.uav_los_index.los_matrix(uav, nodes)  # (U, A)
     d, phi = link_geometry(uav[:, None, :], nodes[None, :, :])
     have = count > 0
     return TrainingSet(d[have], phi[have], los[have], mean[have], count[have], ss[have], query_extent(scenario))

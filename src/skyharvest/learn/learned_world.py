@@ -85,9 +85,10 @@ def estimated_positions(scenario, estimates) -> np.ndarray:
 
 
 def learned_world(scenario, channel: LearnedChannel, estimates, name: str = "learned world") -> World:
-    """The scenario with unknown nodes at their estimates and the learned channel (known sigmas)."""
+    """The scenario with unknown nodes at their estimates and the learned channel (known sigmas), in the
+    UAV's map (``scenario.uav_city``)."""
     return World.from_scenario(scenario, nodes_xy=estimated_positions(scenario, estimates), channel=channel,
-                               name=name)
+                               name=name, uav_map=True)
 
 
 def channel_rmse(true_world: World, channel) -> dict[str, float | None]:

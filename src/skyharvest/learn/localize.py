@@ -222,7 +222,7 @@ def localize_nodes(log, scenario, channel: LearnedChannel, config: LocalizeConfi
     if missing:
         raise LearningError(f"node {missing[0]} has no measurement: it cannot be localized (fly over the map first)")
     altitude, hn = float(scenario.uav.altitude), float(scenario.node_height)
-    fmap = FeasibleMap(scenario.city, hn)
+    fmap = FeasibleMap(scenario.uav_city, hn)
     lx, ly = scenario.city.size
     table = channel.table(altitude - hn, math.hypot(lx, ly) + 1.0, config.table_step)
     rng_grid = np.random.default_rng(np.random.SeedSequence([int(seed), 0x5CA7]))
@@ -231,14 +231,14 @@ def localize_nodes(log, scenario, channel: LearnedChannel, config: LocalizeConfi
         raise LearningError("no feasible node position on the map (every grid point is inside a building)")
     # LoS from every coarse grid point to every measurement point: shared by all nodes.
     uav = np.column_stack([points, np.full(len(points), altitude)])
-    grid_los = scenario.los_index.los(np.column_stack([grid, np.full(len(grid), hn)])[:, None, :], uav[None, :, :])
+    grid_los = scenario.uav_los_index.los(np.column_stack([grid, np.full(len(grid), hn)])[:, None, :], uav[None, :, :])
     lo, hi = np.zeros(2), np.array([lx, ly], dtype=float)
     out = []
     for col, k in enumerate(nodes):
         t0 = time.perf_counter()
         have = count[:, col] > 0
         obj = NodeObjective(points, count[:, col], mean[:, col], ss[:, col], table, channel.sigma_los,
-                            channel.sigma_nlos, scenario.los_index, altitude, hn)
+                            channel.sigma_nlos, scenario.uav_los_index, altitude, hn)
         scan = obj.values(grid, grid_los[:, have], cap=config.scan_cap)
         starts = _pick_starts(grid, scan, config.n_starts, config.start_separation)
         rng = np.random.default_rng(np.random.SeedSequence([int(seed), int(k)]))

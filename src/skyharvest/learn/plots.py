@@ -22,7 +22,7 @@ def draw_channel(ax, scenario, log, channel, max_points: int = 4000):
     uav_xy, node, gain = log.select(anchors)
     uav = np.column_stack([uav_xy, np.full(len(uav_xy), scenario.uav.altitude)])
     nodes = np.column_stack([scenario.nodes_xy[node], np.full(len(node), scenario.node_height)])
-    los = scenario.los_index.los(uav, nodes)
+    los = scenario.uav_los_index.los(uav, nodes)  # the classes the learner used
     d, _ = link_geometry(uav, nodes)
     if len(d) > max_points:  # thin evenly, deterministically
         keep = np.linspace(0, len(d) - 1, max_points).astype(int)
@@ -37,7 +37,8 @@ def draw_channel(ax, scenario, log, channel, max_points: int = 4000):
     for flag, color, name in ((True, "tab:blue", "LoS"), (False, "tab:red", "NLoS")):
         w = np.full(len(dd), flag)
         ax.plot(dd, channel.mean_gain_db(dd, phi, w), c=color, lw=2, label=f"learned {name}")
-        ax.plot(dd, true.mean_gain_db(dd, phi, w), c="k", lw=1.2, ls="--" if flag else ":", label=f"true {name}")
+        if hasattr(true, "mean_gain_db"):  # a ray-traced truth has no curve of d
+            ax.plot(dd, true.mean_gain_db(dd, phi, w), c="k", lw=1.2, ls="--" if flag else ":", label=f"true {name}")
     span = data.distance.max()
     ax.axvline(span, c="0.5", lw=0.8, ls="-.", label="largest anchor distance")
     ax.set_xscale("log")
