@@ -5,16 +5,28 @@ BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.installed
 TORCH   := torch==2.13.0
 
-.PHONY: setup demo test bench bench-learn bench-agents bench-sweep bench-all clean
+.PHONY: setup llvm demo test bench bench-learn bench-agents bench-sweep bench-raytraced study-raytraced bench-all clean
 
 setup: $(STAMP)
 
 $(STAMP): pyproject.toml
+	@$(MAKE) --no-print-directory llvm
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet $(TORCH)
-	$(BIN)/python -m pip install --quiet -e ".[dev,ray,tensorboard]" $(TORCH)
+	$(BIN)/python -m pip install --quiet -e ".[dev,ray,tensorboard,raytracing]" $(TORCH)
 	touch $(STAMP)
+
+# Sionna RT's engine (Dr.Jit) needs the system's LLVM >= 19 (with Debian 12's LLVM 15 it aborts). Installed with
+# apt-get where there is one (as root, or through sudo); elsewhere one line says what to install.
+llvm:
+	@if $(PY) src/skyharvest/_llvm.py >/dev/null 2>&1; then :; \
+	elif command -v apt-get >/dev/null 2>&1; then \
+	  SUDO=$$( [ "$$(id -u)" = 0 ] || echo sudo ); \
+	  DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -q libllvm19 >/dev/null 2>&1 || \
+	  { $$SUDO apt-get update -q >/dev/null && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -q libllvm19 >/dev/null; } || \
+	  echo "skyharvest: could not install libllvm19: ray tracing needs LLVM >= 19 (set DRJIT_LIBLLVM_PATH=/path/to/libLLVM.so)"; \
+	else echo "skyharvest: ray tracing needs LLVM >= 19: install it (e.g. brew install llvm) and set DRJIT_LIBLLVM_PATH=/path/to/libLLVM.so"; fi
 
 demo: setup
 	$(BIN)/skyharvest reproduce --quick --out results/demo
@@ -34,6 +46,12 @@ bench-agents: setup   # real episodes to 95 %, 10 seeds (~25 min), and our DQN v
 
 bench-sweep: setup    # 1 vs 2 local workers (~3 min)
 	$(BIN)/python benchmarks/sweep_speedup.py
+
+bench-raytraced: setup   # ray-traced paper world: cold build, build from the cache (~2 min)
+	$(BIN)/python benchmarks/bench_raytraced.py
+
+study-raytraced: setup   # four methods x 10 seeds on the ray-traced paper scenario, with map errors (hours)
+	$(BIN)/python benchmarks/raytraced_study.py --out results/raytraced-study
 
 bench-all: bench bench-learn bench-agents bench-sweep
 

@@ -188,3 +188,18 @@ def test_llvm_is_configured_at_import():
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
     assert r.stdout.strip() == "/my/own/libLLVM.so"  # never overridden
     assert json.dumps(path)  # a plain string
+
+
+def test_missing_sionna_or_llvm_is_one_clear_line(monkeypatch):
+    from skyharvest import _llvm
+    from skyharvest.errors import SkyharvestError
+    from skyharvest.raytracing import import_sionna
+
+    monkeypatch.setitem(sys.modules, "sionna.rt", None)  # as if the extra were not installed
+    with pytest.raises(SkyharvestError, match=r"raytracing extra") as info:
+        import_sionna()
+    assert "\n" not in str(info.value)
+    monkeypatch.setattr(_llvm, "configure", lambda: None)
+    monkeypatch.setattr(sys, "platform", "linux")
+    with pytest.raises(SkyharvestError, match=r"LLVM >= 19 .*apt-get install libllvm19"):
+        import_sionna()

@@ -41,3 +41,9 @@ def configure() -> str | None:
     if path is not None:
         os.environ[ENV] = path
     return path
+
+
+if __name__ == "__main__":  # `python _llvm.py`: exit 0 and print the path if a suitable LLVM is found (Makefile)
+    found = os.environ.get(ENV) or find_libllvm()
+    print(found or "")
+    sys.exit(0 if found else 1)
