@@ -83,7 +83,7 @@ def node_training_set(log, scenario, nodes, positions) -> TrainingSet:
     points, count, mean, ss = log.point_statistics(nodes)
     uav = np.column_stack([points, np.full(len(points), scenario.uav.altitude)])
     xyz = np.column_stack([positions, np.full(len(positions), scenario.node_height)])
-    los = scenario.los_index.los_matrix(uav, xyz)  # (U, K')
+    los = scenario.uav_los_index.los_matrix(uav, xyz)  # (U, K'): the classes by the map the UAV knows
     d, phi = link_geometry(uav[:, None, :], xyz[None, :, :])
     have = count > 0
     return TrainingSet(d[have], phi[have], los[have], mean[have], count[have], ss[have], query_extent(scenario))

@@ -183,7 +183,7 @@ class WorldLearner:
 
         if self.channel is None:
             raise LearningError("no learned world to sample from yet: update the learner first")
-        fmap = FeasibleMap(self.scenario.city, self.scenario.node_height)
+        fmap = FeasibleMap(self.scenario.uav_city, self.scenario.node_height)
         nodes = self.estimates.copy()
         for e in self.node_estimates:
             if e.posterior is not None:
@@ -193,4 +193,5 @@ class WorldLearner:
             cov = self.correction.covariance()
             draw = np.stack([rng.multivariate_normal(np.zeros(2), cov[z]) for z in (0, 1)])
             channel = CorrectedChannel(channel, draw)
-        return World.from_scenario(self.scenario, nodes_xy=nodes, channel=channel, name="posterior sample")
+        return World.from_scenario(self.scenario, nodes_xy=nodes, channel=channel, name="posterior sample",
+                                   uav_map=True)

@@ -379,7 +379,7 @@ class GridLos:
         fresh = list(dict.fromkeys(k for k in keys if k not in self.index))
         if fresh:
             xyz = np.column_stack([np.asarray(fresh), np.full(len(fresh), float(self.scenario.uav.altitude))])
-            add = self.scenario.los_index.los(self.grid_xyz[:, None, :], xyz[None, :, :])
+            add = self.scenario.uav_los_index.los(self.grid_xyz[:, None, :], xyz[None, :, :])
             for k in fresh:
                 self.index[k] = len(self.index)
             self.los = np.concatenate([self.los, add], axis=1)
@@ -396,7 +396,7 @@ class Localizer:
         nodes = np.flatnonzero(~scenario.known) if nodes is None else np.asarray(nodes, dtype=np.int64).reshape(-1)
         self.nodes, self.config, self.seed, self.scenario = nodes, config, int(seed), scenario
         self.altitude, self.node_height = float(scenario.uav.altitude), float(scenario.node_height)
-        self.fmap = FeasibleMap(scenario.city, self.node_height)
+        self.fmap = FeasibleMap(scenario.uav_city, self.node_height)
         if len(nodes) == 0:
             return
         self.points, self.count, self.mean, self.ss = log.point_statistics(nodes)
@@ -426,7 +426,7 @@ class Localizer:
         t0 = time.perf_counter()
         have = self.count[:, col] > 0
         obj = NodeObjective(self.points, self.count[:, col], self.mean[:, col], self.ss[:, col], table,
-                            channel.sigma_los, channel.sigma_nlos, self.scenario.los_index, self.altitude,
+                            channel.sigma_los, channel.sigma_nlos, self.scenario.uav_los_index, self.altitude,
                             self.node_height, correction, config.chunk)
         scan = obj.values(self.grid, self.grid_los[:, have], cap=config.scan_cap)
         minima = local_minima(self.grid, scan, config.grid_step)
@@ -485,7 +485,7 @@ class Localizer:
 
 def scan_grid(scenario, config: LocalizeConfig, seed: int) -> np.ndarray:
     """The coarse scan's feasible points; its offset is drawn from the seed (the truth is not on it by construction)."""
-    fmap = FeasibleMap(scenario.city, scenario.node_height)
+    fmap = FeasibleMap(scenario.uav_city, scenario.node_height)
     rng_grid = np.random.default_rng(np.random.SeedSequence([int(seed), 0x5CA7]))
     grid = fmap.grid(config.grid_step, offset=config.grid_step * rng_grid.random(2))
     if len(grid) == 0:
