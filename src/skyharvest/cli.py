@@ -73,20 +73,28 @@ def _run_oracle(args) -> int:
 def _add_localize(sub) -> None:
     p = sub.add_parser(
         "localize",
-        help="fly random safe episodes, learn the channel from the anchors and localize the unknown nodes",
-        description="Fly N real episodes in the true world with a seeded uniformly random safe policy, log "
-        "every measurement, learn the channel network from the anchors' measurements (classified by the 3D "
-        "map) and localize every unknown node by map-aware PSO (paper section IV-A). Reports each node's "
-        "estimate and error and the channel RMSE for LoS and NLoS (SPEC section 8).",
+        help="learn the channel from the anchors and localize the unknown nodes, from random safe flights "
+        "or from a measurement campaign",
+        description="Fly N real episodes in the true world with a seeded uniformly random safe policy (or read "
+        "a measurement campaign with --measurements), log every measurement, learn the channel network from "
+        "the anchors' measurements (classified by the 3D map) and localize every unknown node by map-aware "
+        "PSO (paper section IV-A). Reports each node's estimate and its error against the scenario's node "
+        "position, and the channel RMSE for LoS and NLoS (docs/model.md section 8).",
     )
     p.add_argument("scenario", help="scenario TOML file, or a builtin scenario name (paper)")
-    p.add_argument("--flights", default="5", metavar="N", help="real episodes to fly (>= 1, default 5)")
+    p.add_argument("--flights", default=None, metavar="N", help="real episodes to fly (default 5; with "
+                   "--measurements default 0: learn from the campaign alone)")
+    p.add_argument("--measurements", metavar="FILE", help="measurement campaign (.csv or .parquet, columns "
+                   "flight,x,y,node,gain_db and optional z; docs/model.md section 11) to learn from")
+    p.add_argument("--export-measurements", metavar="FILE", help="write every measurement used (the flown "
+                   "flights, and the --measurements / --log ones) as a campaign file (.csv or .parquet)")
     p.add_argument("--seed", default="0", metavar="S", help="random seed (>= 0; same seed, same result)")
     p.add_argument("--json", action="store_true", help="print one JSON object {estimates, channel_rmse_db, "
                    "measurements, seconds, ...} on stdout")
     p.add_argument("--plot", metavar="FILE.png", help="learned vs true channel, and the map with true and "
                    "estimated nodes")
-    p.add_argument("--force", action="store_true", help="overwrite an existing --plot or --save-log file")
+    p.add_argument("--force", action="store_true", help="overwrite an existing --plot, --save-log or "
+                   "--export-measurements file")
     p.add_argument("--save-log", metavar="FILE.npz", help="write every measurement (earlier --log ones included)")
     p.add_argument("--log", metavar="FILE.npz", help="add the measurements of an earlier --save-log of this scenario")
     p.set_defaults(run=_run_localize)
@@ -103,13 +111,18 @@ def _whole_number(option: str, text: str, low: int) -> int:
 
 
 def _run_localize(args) -> int:
+    from .learn.campaign import check_output, read_campaign, write_campaign
     from .learn.learned_world import run_pipeline
     from .learn.log import MeasurementLog, scenario_fingerprint
     from .scenario import load_scenario
 
-    flights = _whole_number("--flights", args.flights, 1)
+    if args.measurements is not None and args.log is not None:
+        raise SkyharvestError("--measurements and --log: pass one source of earlier measurements, not both")
+    given = args.measurements is not None
+    flights = _whole_number("--flights", args.flights or ("0" if given else "5"), 0 if given else 1)
     seed = _whole_number("--seed", args.seed, 0)
     _check_png(args.plot, args.force)
+    check_output(args.export_measurements, args.force)
     if args.save_log is not None:
         out = Path(args.save_log)
         if out.suffix.lower() != ".npz":
@@ -120,10 +133,14 @@ def _run_localize(args) -> int:
     earlier = None
     if args.log is not None:
         earlier = MeasurementLog.load(args.log, n_nodes=len(scenario.nodes_xy), fingerprint=scenario_fingerprint(scenario))
+    if given:
+        earlier = read_campaign(args.measurements, scenario, option="--measurements")
     result = run_pipeline(scenario, flights, seed, log=earlier)
     report = result.report
     if args.save_log is not None:
         result.log.save(args.save_log, overwrite=args.force)
+    if args.export_measurements is not None:
+        write_campaign(result.log, args.export_measurements, scenario.uav.altitude, overwrite=args.force)
     if args.plot:
         from .learn.plots import localization_figure
         from .plotting import save_figure
@@ -146,6 +163,8 @@ def _run_localize(args) -> int:
             print(f"note: {note}")
         if args.save_log:
             print(f"log: {args.save_log}")
+        if args.export_measurements:
+            print(f"measurements: {args.export_measurements}")
         if args.plot:
             print(f"figure: {args.plot}")
     return 0
@@ -215,6 +234,9 @@ def _add_train(sub) -> None:
     p.add_argument("--out", metavar="DIR", help="run directory: checkpoint.pt, result.json, final.png")
     p.add_argument("--resume", action="store_true", help="continue the checkpointed run in --out")
     p.add_argument("--config", metavar="FILE.toml", help="training settings (see `skyharvest config`)")
+    p.add_argument("--measurements", metavar="FILE", help="model-aided methods: start the measurement log from "
+                   "this campaign (.csv or .parquet, docs/model.md section 11) and learn the world from it "
+                   "before the first real flight; its flights are not counted as real episodes")
     p.add_argument("--json", action="store_true", help="print the result as one JSON object on stdout")
     p.add_argument("--plot", metavar="FILE.png", help="final trajectory with estimated vs true nodes (Fig. 2)")
     p.add_argument("--force", action="store_true", help="overwrite an existing --plot file")
@@ -235,7 +257,7 @@ def _run_train(args) -> int:
     cfg = load_train_config(args.config)
     scenario = load_scenario(args.scenario)
     result = train(scenario, args.method, args.seed, args.real_episodes, cfg, out=args.out, resume=args.resume,
-                   progress=not args.quiet, tensorboard=args.tensorboard)
+                   progress=not args.quiet, tensorboard=args.tensorboard, measurements=args.measurements)
     if args.plot or args.out:
         from .experiments.report import figure_trajectory
         from .plotting import save_figure

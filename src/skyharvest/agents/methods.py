@@ -38,11 +38,15 @@ OBS_DIM = 3  # the environment's observation [x/Lx, y/Ly, b/b_max]
 
 @dataclass
 class RunContext:
-    """What every method shares: the scenario, the true world (real flights, scoring) and the seed."""
+    """What every method shares: the scenario, the true world (real flights, scoring) and the seed.
+
+    ``prior``: a measurement log from an earlier campaign that the model-aided methods start from.
+    """
 
     scenario: object
     seed: int
     cfg: TrainConfig
+    prior: object = None
 
     def __post_init__(self):
         self.world = self.scenario.world()
@@ -132,24 +136,40 @@ class StandardDQN(_DQNMethod):
 
 
 class _ModelAided:
-    """The learned world: the measurement log of every real flight and the learner that reads it."""
+    """The learned world: the measurement log of every real flight and the learner that reads it.
+
+    With a prior campaign (``ctx.prior``) the log starts with its rows, the world is first learned from
+    it before real episode 1, and real episode e is logged as flight e + (the campaign's largest flight
+    id), so ids never collide. The campaign's flights are not real episodes of the run.
+    """
 
     def _init_learning(self, ctx: RunContext) -> None:
         from ..learn.learner import WorldLearner
         from ..learn.log import MeasurementLog
 
         self.log = MeasurementLog.for_scenario(ctx.scenario)
+        self.flight_offset, self.prior_digest = 0, None
+        if ctx.prior is not None and len(ctx.prior):
+            self.log.extend(ctx.prior)
+            self.flight_offset, self.prior_digest = int(ctx.prior.flight.max()), ctx.prior.digest()
         self.learner = WorldLearner(ctx.scenario, seed=ctx.seed, config=ctx.cfg.learning)
         self.learned_world = None
 
     def _log_step(self, e: int):
         def on_step(obs, a, r, next_obs, term, info):
             m = info["measurements"]
-            self.log.add_step(m["uav_xy"], m["gain_db"], flight=e)
+            self.log.add_step(m["uav_xy"], m["gain_db"], flight=self.flight_offset + e)
         return on_step
 
     def _learn(self) -> None:
         self.learned_world = self.learner.update(self.log)
+
+    def _learn_prior(self, e: int) -> bool:
+        """Before real episode 1 of a run with a prior campaign: learn the world from the campaign."""
+        if e != 1 or self.prior_digest is None:
+            return False
+        self._learn()
+        return True
 
     def estimated_positions(self):
         est = self.learner.estimates
@@ -164,11 +184,16 @@ class _ModelAided:
         return [float(x) for x in err]
 
     def _learning_state(self) -> dict:
-        return {"log": self.log.state_dict(), "learner": self.learner.state_dict()}
+        return {"log": self.log.state_dict(), "learner": self.learner.state_dict(),
+                "flight_offset": self.flight_offset, "prior_digest": self.prior_digest}
 
     def _load_learning_state(self, d: dict) -> None:
         from ..learn.log import MeasurementLog
 
+        if d.get("prior_digest") != self.prior_digest:
+            raise SkyharvestError("checkpoint was made with another --measurements campaign (or without one); "
+                                  "resume with the same campaign, or use another --out")
+        self.flight_offset = int(d.get("flight_offset", 0))
         self.log = MeasurementLog.from_state_dict(d["log"])
         self.learner.load_state_dict(d["learner"])
         self.learned_world = self.learner.world()
@@ -185,6 +210,8 @@ class ModelAidedDQN(_ModelAided, _DQNMethod):
 
     def real_episode(self, e: int) -> None:
         agent, m = self.agent, self.ctx.cfg.model
+        if self._learn_prior(e):  # a prior campaign: train in its learned world before the first flight
+            self._simulate()
         self.t += 1  # line 5
         # 1) Real-world experiment: the greedy policy, validated by the safety controller (lines 7-15).
         store, log = self._store(self.real_buffer), self._log_step(e)
@@ -202,8 +229,12 @@ class ModelAidedDQN(_ModelAided, _DQNMethod):
         # 2) Learning the environment: channel and localization (lines 16-18).
         self._learn()
         # 3) Simulated-world experiments with epsilon-greedy exploration (lines 19-38).
+        self._simulate()
+
+    def _simulate(self) -> None:
+        m = self.ctx.cfg.model
         vec = VectorHarvest(self.learned_world, m.sim_parallel, self.ctx.penalty, m.sim_reward, self.sim_rng)
-        self.t = train_in_world(agent, vec, m.sim_episodes, self.sim_buffer, [self.real_buffer], self.t,
+        self.t = train_in_world(self.agent, vec, m.sim_episodes, self.sim_buffer, [self.real_buffer], self.t,
                                 self.encoder)
 
     def evaluation_actions(self) -> list[int]:
@@ -230,6 +261,8 @@ class ModelAidedPlanning(_ModelAided):
         self.rng = np.random.default_rng([ctx.seed, 2])
 
     def real_episode(self, e: int) -> None:
+        if self._learn_prior(e):  # a prior campaign: fly the optimum of its learned world first
+            self.plan = optimal_plan(self.learned_world, self.ctx.safety).actions
         if self.plan is None:
             choose = lambda o: self.rng.choice(np.flatnonzero(self.ctx.real_env.safe_action_mask()))  # noqa: E731
         else:

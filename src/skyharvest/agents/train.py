@@ -1,7 +1,7 @@
 """Training runs: one method, one seed, E real episodes, scored after every real episode.
 
 The methods live in ``methods``; this module runs one of them: after each real episode it scores the
-method's greedy flight (SPEC section 8), logs the episode (``tracking``) and checkpoints the run
+method's greedy flight (docs/model.md section 8), logs the episode (``tracking``) and checkpoints the run
 atomically (``checkpoint``: networks, optimiser, buffers, measurement log, every RNG), so a killed run
 resumed with ``resume=True`` ends exactly where an unbroken one does. Only real episodes count as samples.
 """
@@ -36,6 +36,7 @@ class RunResult:
     seconds: float = 0.0
     scenario: str = ""
     config: dict = field(default_factory=dict)
+    prior_measurements: dict | None = None  # the campaign the run started from: rows, flights, sha256
 
     @property
     def real_episodes_to_95(self) -> int | None:
@@ -46,17 +47,24 @@ class RunResult:
                 "real_episodes_to_95": self.real_episodes_to_95, "curve": self.curve,
                 "localization_error_m": self.localization_error_m,
                 "estimated_positions": self.estimated_positions, "seconds": self.seconds,
-                "config": self.config}
+                "config": self.config, **({"prior_measurements": self.prior_measurements}
+                                          if self.prior_measurements is not None else {})}
 
 
 def train(scenario, method: str, seed: int, real_episodes: int, cfg: TrainConfig | None = None,
           out: str | Path | None = None, resume: bool = False, progress: bool = False,
-          stop_after: int | None = None, tensorboard: bool = False) -> RunResult:
+          stop_after: int | None = None, tensorboard: bool = False, measurements=None) -> RunResult:
     """Run (or resume) one training run; ``stop_after`` ends early after that many real episodes (tests).
 
-    With ``out``, every real episode is checkpointed and logged to ``out/events.jsonl``; ``tensorboard``
-    adds scalars under ``out/tb``.
+    ``scenario``: a ``Scenario``, a scenario file or a builtin name. With ``out``, every real episode is
+    checkpointed and logged to ``out/events.jsonl``; ``tensorboard`` adds scalars under ``out/tb``.
+    ``measurements``: a prior campaign (a ``MeasurementLog`` or a campaign file, docs/model.md section 11)
+    that the model-aided methods' measurement log starts from; its flights are not real episodes.
     """
+    if isinstance(scenario, (str, Path)):
+        from ..scenario import load_scenario
+
+        scenario = load_scenario(scenario)
     cfg = cfg or TrainConfig()
     try:
         cfg.validate()
@@ -66,15 +74,18 @@ def train(scenario, method: str, seed: int, real_episodes: int, cfg: TrainConfig
         raise SkyharvestError(f"unknown method {method!r} (choose from {', '.join(METHODS)})")
     if real_episodes < 1:
         raise SkyharvestError(f"--real-episodes must be >= 1 (got {real_episodes})")
+    prior = _prior_log(measurements, scenario, method)
     out = Path(out) if out is not None else None
     ckpt_path = out / CHECKPOINT if out else None
     if out is not None:
         _check_out_dir(out, resume)
     torch.set_num_threads(cfg.torch_threads)
     t_start = time.perf_counter()
-    ctx = RunContext(scenario, seed, cfg)
+    ctx = RunContext(scenario, seed, cfg, prior=prior)
     runner = make_method(method, ctx)
     result = RunResult(method, seed, ctx.optimum, scenario=scenario.source, config=cfg.to_dict())
+    if prior is not None:
+        result.prior_measurements = {"rows": len(prior), "flights": prior.n_flights, "sha256": prior.digest()}
     done, elapsed0 = 0, 0.0
     if resume and ckpt_path is not None and ckpt_path.exists():
         done, elapsed0 = load_checkpoint(ckpt_path, runner, ctx, result, method, seed, real_episodes, cfg)
@@ -108,6 +119,26 @@ def train(scenario, method: str, seed: int, real_episodes: int, cfg: TrainConfig
         if runner_final is not None:
             runner.log.save(out / "measurements.npz", overwrite=True)
     return result
+
+
+def _prior_log(measurements, scenario, method: str):
+    """The prior campaign as a log of ``scenario`` (None without one); only model-aided methods learn."""
+    if measurements is None:
+        return None
+    if method not in ("model-aided", "model-aided-dp"):
+        raise SkyharvestError(f"--measurements: method {method} learns no world; use model-aided or model-aided-dp")
+    from ..learn.log import MeasurementLog
+
+    if isinstance(measurements, MeasurementLog):
+        log = MeasurementLog.for_scenario(scenario)
+        log.extend(measurements)  # refuses a log of another scenario
+    else:
+        from ..learn.campaign import read_campaign
+
+        log = read_campaign(measurements, scenario, option="--measurements")
+    if len(log) == 0:
+        raise SkyharvestError("--measurements: the campaign holds no measurement")
+    return log
 
 
 def _check_out_dir(out: Path, resume: bool) -> None:

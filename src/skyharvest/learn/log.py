@@ -1,12 +1,13 @@
 """The measurement log: every real-world RSS measurement, kept over flights and saved to ``.npz``.
 
 One row per measurement: the UAV sample position (x, y) (its altitude is the scenario's), the node index
-k (as in the scenario), the measured gain g in dB (mean gain plus shadowing, SPEC section 5) and the id of
-the flight that took it. A real step of S sample points towards K nodes adds S * K rows.
+k (as in the scenario), the measured gain g in dB (mean gain plus shadowing, docs/model.md section 5) and
+the id of the flight that took it. A real step of S sample points towards K nodes adds S * K rows.
 
 A log belongs to one scenario: it stores the node count and a fingerprint of everything that determines
 the measurements (city, UAV, channel, nodes), and refuses to load into another. Files are written
-atomically and reload bit-for-bit (same arrays, same dtypes, same order).
+atomically and reload bit-for-bit (same arrays, same dtypes, same order). Campaign files (CSV /
+Parquet tables a user can write by hand) are read and written by ``campaign``.
 """
 
 from __future__ import annotations
@@ -121,6 +122,13 @@ class MeasurementLog:
 
     def __len__(self) -> int:
         return len(self.node)
+
+    def digest(self) -> str:
+        """SHA-256 (hex) of the rows: two logs with the same measurements in the same order agree."""
+        h = hashlib.sha256()
+        for a, dtype in zip(self.arrays, ("<f8", "<i8", "<f8", "<i8")):
+            h.update(np.ascontiguousarray(a, dtype=dtype).tobytes())
+        return h.hexdigest()
 
     @property
     def n_flights(self) -> int:
