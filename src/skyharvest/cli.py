@@ -171,39 +171,97 @@ def _run_localize(args) -> int:
 
 
 # ---- city -----------------------------------------------------------------------------------------
+_GENERATOR_OPTIONS = ("seed", "block", "street", "lots", "height_scale", "height_range", "fill")
+_GEOJSON_OPTIONS = ("crs", "height_key", "levels_key", "resolution", "default_height")
+
+
 def _add_city(sub) -> None:
     p = sub.add_parser(
         "city",
-        help="generate a Manhattan-grid city and save it as a city file",
-        description="Generate a procedural city (SPEC section 3: blocks separated by streets, split into lots, "
-        "Rayleigh heights truncated to a range) and write it as a JSON city file usable in a scenario.",
+        help="write a city file: a generated Manhattan grid, or real building footprints from GeoJSON",
+        description="Generate a procedural city (docs/model.md section 3: blocks separated by streets, split "
+        "into lots, Rayleigh heights truncated to a range), or with --from-geojson convert building footprints "
+        "(Polygon / MultiPolygon features, e.g. an OpenStreetMap export) into boxes (docs/model.md section 12), "
+        "and write it as a JSON city file usable in a scenario.",
     )
-    p.add_argument("out", metavar="FILE.json", help="city file to write (refused if it exists, unless --force)")
-    p.add_argument("--size", type=float, nargs=2, default=[600.0, 800.0], metavar=("LX", "LY"), help="map size [m]")
-    p.add_argument("--seed", type=int, default=0, help="random seed of the lots and heights")
-    p.add_argument("--block", type=float, nargs=2, default=[80.0, 100.0], metavar=("BX", "BY"),
-                   help="block size [m]")
-    p.add_argument("--street", type=float, default=20.0, help="street width [m]")
-    p.add_argument("--lots", type=int, nargs=2, default=[2, 2], metavar=("NX", "NY"), help="lots per block")
-    p.add_argument("--height-scale", type=float, default=15.0, help="Rayleigh scale of building heights [m]")
-    p.add_argument("--height-range", type=float, nargs=2, default=[5.0, 40.0], metavar=("LO", "HI"),
-                   help="heights are truncated to this range [m]")
-    p.add_argument("--fill", type=float, default=1.0, help="probability that a lot holds a building")
-    p.add_argument("--name", help="city name (default: derived from size and seed)")
+    p.add_argument("out", metavar="OUT.json", help="city file to write (refused if it exists, unless --force)")
+    p.add_argument("--size", type=float, nargs=2, default=None, metavar=("LX", "LY"), help="map size [m] "
+                   "(generator default 600 800; GeoJSON default: the footprints' bounding box from the origin)")
+    g = p.add_argument_group("generated city")
+    g.add_argument("--seed", type=int, help="random seed of the lots and heights (default 0)")
+    g.add_argument("--block", type=float, nargs=2, metavar=("BX", "BY"), help="block size [m] (default 80 100)")
+    g.add_argument("--street", type=float, help="street width [m] (default 20)")
+    g.add_argument("--lots", type=int, nargs=2, metavar=("NX", "NY"), help="lots per block (default 2 2)")
+    g.add_argument("--height-scale", type=float, help="Rayleigh scale of building heights [m] (default 15)")
+    g.add_argument("--height-range", type=float, nargs=2, metavar=("LO", "HI"),
+                   help="heights are truncated to this range [m] (default 5 40)")
+    g.add_argument("--fill", type=float, help="probability that a lot holds a building (default 1)")
+    j = p.add_argument_group("real city from GeoJSON")
+    j.add_argument("--from-geojson", metavar="FILE.geojson", help="building footprints to convert")
+    j.add_argument("--crs", choices=["lonlat", "metric"], help="coordinates: lonlat (GeoJSON's default; "
+                   "projected to a local transverse Mercator, origin at the footprints' south-west corner) or "
+                   "metric (metres, taken as they are)")
+    j.add_argument("--height-key", metavar="KEY", help="property holding the height, e.g. 12 or \"12 m\" "
+                   "(default height)")
+    j.add_argument("--levels-key", metavar="KEY", help="property holding the number of levels, used x 3 m when "
+                   "there is no height (default building:levels)")
+    j.add_argument("--default-height", type=float, metavar="H", help="height [m] of footprints with neither "
+                   "(default: such a footprint is refused)")
+    j.add_argument("--resolution", type=float, metavar="R", help="widest slab [m] when a non-rectangular "
+                   "footprint is cut into boxes (default 1)")
+    p.add_argument("--name", help="city name (default: derived from size and seed, or the GeoJSON file name)")
     p.add_argument("--force", action="store_true", help="overwrite an existing file")
     p.set_defaults(run=_run_city)
 
 
 def _run_city(args) -> int:
+    from .city import save_city
+
+    out = Path(args.out)
+    if out.exists() and not args.force:  # before any work
+        raise SkyharvestError(f"{out}: already exists (refusing to overwrite; remove it or pass --force)")
+    if args.from_geojson is not None:
+        given = [o for o in _GENERATOR_OPTIONS if getattr(args, o) is not None]
+        if given:
+            raise SkyharvestError(f"--{given[0].replace('_', '-')}: a generator option; it has no meaning "
+                                  "with --from-geojson")
+        from .city_geojson import city_from_geojson
+
+        kw = {k: getattr(args, k) for k in _GEOJSON_OPTIONS if getattr(args, k) is not None}
+        city, rep = city_from_geojson(args.from_geojson, size=args.size, name=args.name, **kw)
+        save_city(city, out, overwrite=args.force)
+        worst = "" if rep.worst is None or rep.approximated == 0 else (
+            f", worst {100 * rep.worst[1]:.2f} % ({rep.worst[0]})")
+        print(f"wrote {args.out}: {len(city.boxes)} boxes from {rep.features} footprints ({rep.exact} exact "
+              f"rectangles, {rep.approximated} approximated), {city.size[0]:g} x {city.size[1]:g} m, heights "
+              f"{city.boxes[:, 4].min():.1f}-{city.max_height:.1f} m")
+        print(f"area error: {rep.area_error:.2f} m^2 of {rep.footprint_area:.2f} m^2 "
+              f"({100 * rep.relative_area_error:.3f} %){worst}")
+        h = rep.heights
+        print(f"heights from {h['height']} height, {h['levels']} levels, {h['default']} default; "
+              f"{rep.clipped} footprints clipped to the map, {rep.dropped} dropped")
+        if rep.projection:
+            lon, lat = rep.origin_lonlat
+            print(f"frame: {rep.projection}, origin (south-west corner) at lon {lon:.7f}, lat {lat:.7f}")
+        return 0
+    given = [o for o in _GEOJSON_OPTIONS if getattr(args, o) is not None]
+    if given:
+        raise SkyharvestError(f"--{given[0].replace('_', '-')}: needs --from-geojson")
+    return _run_city_generator(args, save_city)
+
+
+def _run_city_generator(args, save_city) -> int:
     from pydantic import ValidationError
 
-    from .city import generate_city, save_city
+    from .city import generate_city
     from .errors import ScenarioError
     from .scenario import GeneratorSpec, _first_error
 
+    given = {k: getattr(args, k) for k in _GENERATOR_OPTIONS if getattr(args, k) is not None}
+    if args.size is not None:
+        given["size"] = args.size
     try:
-        g = GeneratorSpec(size=args.size, seed=args.seed, block=args.block, street=args.street, lots=args.lots,
-                          height_scale=args.height_scale, height_range=args.height_range, fill=args.fill)
+        g = GeneratorSpec(**given)  # its defaults are the generator's defaults
     except ValidationError as exc:
         raise ScenarioError(f"city: --{_first_error(exc).replace('_', '-')}") from None
     city = generate_city(size=tuple(g.size), seed=g.seed, block=tuple(g.block), street=g.street,
