@@ -5,7 +5,7 @@
 1. Main: for each seed, ``run_pipeline``: 5 real episodes in the true world with a seeded uniformly random
    safe policy, the channel network learned from the anchors, every unknown node localized. Targets:
    median localization error <= 3 m and worst <= 10 m over all unknown nodes and seeds; channel RMSE
-   (SPEC section 8: every sample point of the lattice steps x every true node, LoS / NLoS apart)
+   (docs/model.md section 8: every sample point of the lattice steps x every true node, LoS / NLoS apart)
    <= 0.5 dB LoS and <= 1.0 dB NLoS (checked on the worst seed); learning + localization <= 10 s wall per
    seed (worst seed; flying and evaluation excluded).
 2. Error against the number of flights (1, 2, 5, 10), same seeds; plotted to

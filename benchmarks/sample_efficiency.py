@@ -12,7 +12,7 @@
    reported (the paper: >= 10x the model-aided count); model-aided DQN's final score after 20 real
    episodes >= 0.98 (median over seeds; the minimum is printed too).
 
-Scores are SPEC section 8 evaluations (the greedy policy's trajectory, expected data in the true world
+Scores are docs/model.md section 8 evaluations (the greedy policy's trajectory, expected data in the true world
 over the optimum), never samples. Writes ``benchmarks/results/sample_efficiency.json`` atomically and
 prints a markdown table. Nothing is asserted.
 """

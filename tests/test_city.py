@@ -1,4 +1,4 @@
-"""The city (SPEC section 3): JSON files, the builtin EURECOM city, the Manhattan generator and its
+"""The city (docs/model.md section 3): JSON files, the builtin EURECOM city, the Manhattan generator and its
 truncated-Rayleigh heights."""
 
 from __future__ import annotations
@@ -213,14 +213,18 @@ def test_builtin_eurecom_city():
     assert not city.boxes.flags.writeable
 
 
-def test_builtin_city_matches_the_shared_copy_and_has_its_licence():
+def test_builtin_city_is_the_published_file_and_has_its_licence():
+    import hashlib
     from importlib import resources
 
     folder = resources.files("skyharvest") / "data" / "cities"
     assert (folder / f"{EURECOM}.LICENSE.txt").is_file()
-    shared = Path("/work/shared/data") / f"{EURECOM}.json"
-    if shared.exists():  # outside this machine the shared folder may be absent
-        assert np.array_equal(load_city(shared).boxes, builtin_city(EURECOM).boxes)
+    # SHA-256 of the city file published with the paper's scenario; its boxes, summed here as a second check
+    data = (folder / f"{EURECOM}.json").read_bytes()
+    assert hashlib.sha256(data).hexdigest() == "e25e5f4c9f8f71a003216ba89ad09e7bb48e7edaed61a0fcdb3ec85fb093e482"
+    b = builtin_city(EURECOM).boxes
+    footprint = ((b[:, 2] - b[:, 0]) * (b[:, 3] - b[:, 1])).sum()
+    assert footprint == pytest.approx(634555.3006230001, rel=1e-12)  # every box's footprint, overlaps counted
 
 
 def test_unknown_builtin_city():

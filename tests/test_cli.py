@@ -9,8 +9,6 @@ import pytest
 
 from skyharvest.cli import main
 
-SHARED = Path(__file__).resolve().parents[2] / "shared"
-
 
 def run_cli(*args, cwd=None):
     return subprocess.run([sys.executable, "-m", "skyharvest.cli", *args], capture_output=True, text=True, cwd=cwd)
@@ -25,9 +23,11 @@ def test_oracle_json(capsys):
     assert out["trajectory"][0] == [100.0, 100.0] and out["trajectory"][-1] == [300.0, 400.0]
 
 
-@pytest.mark.skipif(not (SHARED / "scenarios" / "paper.toml").exists(), reason="shared/ not present")
-def test_oracle_on_shared_file_matches_builtin(capsys, tmp_path):
-    assert main(["oracle", str(SHARED / "scenarios" / "paper.toml"), "--json"]) == 0
+def test_oracle_on_the_distributed_paper_file_matches_builtin(capsys, tmp_path):
+    from conftest import paper_layout
+
+    path = paper_layout(tmp_path / "dist")  # scenarios/paper.toml with its city in ../data/
+    assert main(["oracle", str(path), "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["optimal_expected_data"] == pytest.approx(130.80092633, rel=1e-9)
 
 

@@ -1,4 +1,4 @@
-"""Line of sight (SPEC section 4): the grid-accelerated ``LosIndex`` against the slab oracle
+"""Line of sight (docs/model.md section 4): the grid-accelerated ``LosIndex`` against the slab oracle
 ``los_reference``, both against an independent brute force (dense point sampling), and hand-built
 cases whose answer is known in closed form.
 

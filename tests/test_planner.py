@@ -1,4 +1,4 @@
-"""The DP optimum: the SPEC conformance value, brute-force enumeration, and flight evaluation."""
+"""The DP optimum: the conformance value of docs/model.md section 9, brute-force enumeration, and flight evaluation."""
 
 import numpy as np
 import pytest
@@ -18,7 +18,7 @@ def test_paper_conformance_value(paper_world):
     traj = plan.trajectory
     assert tuple(traj[0]) == (100.0, 100.0) and tuple(traj[-1]) == (300.0, 400.0)
     hovers = [tuple(a) for a, b in zip(traj[:-1], traj[1:]) if np.all(a == b)]
-    assert hovers == [(200.0, 250.0)] * 20  # the SPEC: hover 20 steps at (200, 250)
+    assert hovers == [(200.0, 250.0)] * 20  # docs/model.md section 9: hover 20 steps at (200, 250)
     assert expected_data(paper_world, plan.actions) == pytest.approx(plan.expected_data, rel=1e-12)
 
 

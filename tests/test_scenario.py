@@ -1,4 +1,4 @@
-"""Scenario files (SPEC sections 2 and 3): what loads, what is refused, and how the refusal reads.
+"""Scenario files (docs/model.md sections 2 and 3): what loads, what is refused, and how the refusal reads.
 
 Every refusal is checked on a broken copy of the paper scenario written to a real TOML file and loaded
 with ``load_scenario``, so the whole path (TOML parser, pydantic models, city checks) is exercised. The
@@ -23,14 +23,13 @@ from skyharvest.city import X_MAX, X_MIN, Y_MAX, Y_MIN, builtin_city
 from skyharvest.errors import ScenarioError, SkyharvestError
 from skyharvest.scenario import Scenario, load_scenario, scenario_from_dict, scenario_from_text
 
+from conftest import paper_layout
+
 ROOT = Path(__file__).resolve().parents[1]
 DATA = Path(__file__).resolve().parent / "data" / "scenarios"
-SHARED = ROOT.parent / "shared"
-SHARED_PAPER = SHARED / "scenarios" / "paper.toml"
-SHARED_CITY = SHARED / "data" / "eurecom-urban-600x800.json"
 PACKAGED_CITY = resources.files("skyharvest") / "data" / "cities" / "eurecom-urban-600x800.json"
-
-needs_shared = pytest.mark.skipif(not SHARED_PAPER.exists(), reason="shared/scenarios/paper.toml not present")
+# SHA-256 of the paper's city file as published with the paper's scenario (186 boxes, 5-41 m).
+EURECOM_SHA256 = "e25e5f4c9f8f71a003216ba89ad09e7bb48e7edaed61a0fcdb3ec85fb093e482"
 
 # The paper scenario: start (100, 100), end (300, 400), step 50 -> shortest path 4 + 6 = 10 moves.
 SHORTEST_PATH = 10
@@ -161,12 +160,17 @@ def test_builtin_paper_scenario_loads():
     assert (c.tx_power_dbm, c.noise_dbm) == (20.0, -80.0)
 
 
-def test_packaged_city_is_the_shared_city():
-    if not SHARED_CITY.exists():
-        pytest.skip("shared city not present")
-    assert json.loads(PACKAGED_CITY.read_text()) == json.loads(SHARED_CITY.read_text())
+def test_packaged_city_is_the_papers_city():
+    import hashlib
+
+    assert hashlib.sha256(PACKAGED_CITY.read_bytes()).hexdigest() == EURECOM_SHA256
+    data = json.loads(PACKAGED_CITY.read_text())
+    assert data["name"] == "eurecom-urban-600x800" and data["size"] == [600, 800] and len(data["buildings"]) == 186
+    heights = [b["height"] for b in data["buildings"]]
+    assert 5.0 <= min(heights) <= 5.5 and 40.0 < max(heights) <= 41.0
     licence = resources.files("skyharvest") / "data" / "cities" / "eurecom-urban-600x800.LICENSE.txt"
-    assert licence.is_file() and licence.read_text().strip()
+    text = licence.read_text()
+    assert "BSD 3-Clause" in text and "Jichao Chen" in text and "Jichao Chen" in data["source"]
 
 
 def _same_scenario(a: Scenario, b: Scenario) -> None:
@@ -177,21 +181,22 @@ def _same_scenario(a: Scenario, b: Scenario) -> None:
     np.testing.assert_array_equal(a.city.boxes, b.city.boxes)
 
 
-@needs_shared
-def test_shared_paper_scenario_matches_builtin():
-    shared = load_scenario(SHARED_PAPER)
-    assert shared.spec.city.file == "../data/eurecom-urban-600x800.json"
-    _same_scenario(shared, load_scenario("paper"))
+def test_distributed_paper_scenario_matches_builtin(tmp_path):
+    paper = load_scenario(paper_layout(tmp_path / "dist"))
+    assert paper.spec.city.file == "../data/eurecom-urban-600x800.json"
+    _same_scenario(paper, load_scenario("paper"))
 
 
-@needs_shared
 def test_relative_city_path_resolves_against_the_scenario_folder_not_the_cwd(tmp_path, monkeypatch):
     builtin = load_scenario("paper")
+    root = tmp_path / "dist"
+    paper = paper_layout(root)
     # From an unrelated cwd, by absolute path.
-    monkeypatch.chdir(tmp_path)
-    _same_scenario(load_scenario(SHARED_PAPER), builtin)
-    # From a cwd where "../data/..." would point elsewhere (/work/data), by a relative path.
-    monkeypatch.chdir(SHARED)
+    (tmp_path / "elsewhere").mkdir()
+    monkeypatch.chdir(tmp_path / "elsewhere")
+    _same_scenario(load_scenario(paper), builtin)
+    # From a cwd where "../data/..." would point elsewhere (tmp_path/data), by a relative path.
+    monkeypatch.chdir(root)
     s = load_scenario(Path("scenarios") / "paper.toml")
     _same_scenario(s, builtin)
     # Same, but a decoy city sits where a cwd-relative lookup would land.
@@ -201,21 +206,19 @@ def test_relative_city_path_resolves_against_the_scenario_folder_not_the_cwd(tmp
     (decoy_root / "data" / "eurecom-urban-600x800.json").write_text(json.dumps(decoy))
     (decoy_root / "cwd").mkdir()
     monkeypatch.chdir(decoy_root / "cwd")
-    _same_scenario(load_scenario(os.path.relpath(SHARED_PAPER)), builtin)
+    _same_scenario(load_scenario(os.path.relpath(paper)), builtin)
 
 
 def test_scenario_and_city_copied_elsewhere(tmp_path, monkeypatch):
-    """Copy a scenario with its relative city into tmp_path (the shared layout, and side by side)."""
+    """Copy a scenario with its relative city into tmp_path (the paper's layout, and side by side)."""
     builtin = load_scenario("paper")
     d = paper_dict()
-    # Layout of shared/: scenarios/paper.toml + data/<city>.json.
+    # The paper's layout: scenarios/paper.toml + data/<city>.json, the scenario written from the dict.
     (tmp_path / "a" / "scenarios").mkdir(parents=True)
     (tmp_path / "a" / "data").mkdir()
     shutil.copyfile(PACKAGED_CITY, tmp_path / "a" / "data" / "eurecom-urban-600x800.json")
     d["city"] = {"file": "../data/eurecom-urban-600x800.json"}
     path = write_scenario(tmp_path / "a" / "scenarios", d, "paper.toml")
-    if SHARED_PAPER.exists():
-        shutil.copyfile(SHARED_PAPER, path)  # the real file, byte for byte
     # Side by side, with a plain relative name.
     (tmp_path / "b").mkdir()
     shutil.copyfile(PACKAGED_CITY, tmp_path / "b" / "city.json")

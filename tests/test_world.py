@@ -1,4 +1,4 @@
-"""The world's per-step tables against an independent, slow recomputation straight from the SPEC."""
+"""The world's per-step tables against an independent, slow recomputation straight from docs/model.md."""
 
 import numpy as np
 import pytest
@@ -8,7 +8,7 @@ from skyharvest.world import ACTIONS, Lattice
 
 
 def naive_step_data(scenario, p_xy, a, order=60):
-    """E[C] of one step written out from SPEC sections 4-6, with its own quadrature and LoS oracle."""
+    """E[C] of one step written out from docs/model.md sections 4-6, with its own quadrature and LoS oracle."""
     u, ch = scenario.uav, scenario.spec.channel
     S, K = u.samples_per_step, len(scenario.nodes_xy)
     x, w = np.polynomial.hermite.hermgauss(order)

@@ -1,4 +1,4 @@
-"""The radio channel (SPEC section 5, paper eq. 4 and 6).
+"""The radio channel (docs/model.md section 5, paper eq. 4 and 6).
 
 A channel maps link geometry (3D distance d, elevation phi = arcsin(ground distance / d), LoS flag) to a
 mean gain in dB and a shadowing spread. The true segmented channel and the learned one (``learn/``)

@@ -1,4 +1,4 @@
-"""The 3D city: a union of solid axis-aligned boxes on a rectangular map (SPEC section 3)."""
+"""The 3D city: a union of solid axis-aligned boxes on a rectangular map (docs/model.md section 3)."""
 
 from __future__ import annotations
 
@@ -114,6 +114,7 @@ def _is_number(v: object) -> bool:
 
 
 def load_city(path: str | Path) -> City:
+    """A JSON city file (docs/model.md section 3), validated; a bad file is one ScenarioError line."""
     path = Path(path)
     try:
         data = json.loads(path.read_text())
@@ -125,6 +126,7 @@ def load_city(path: str | Path) -> City:
 
 
 def builtin_city(name: str) -> City:
+    """A city shipped inside the package, by name (``eurecom-urban-600x800``: the paper's city)."""
     if name not in BUILTIN_CITIES:
         raise ScenarioError(f"city.builtin: unknown city {name!r} (builtin: {', '.join(BUILTIN_CITIES)})")
     ref = resources.files("skyharvest") / "data" / "cities" / f"{name}.json"
@@ -132,6 +134,7 @@ def builtin_city(name: str) -> City:
 
 
 def save_city(city: City, path: str | Path, *, overwrite: bool = False) -> Path:
+    """Write a city file atomically; an existing file is kept unless ``overwrite``."""
     return atomic_write_json(path, city.to_dict(), overwrite=overwrite)
 
 

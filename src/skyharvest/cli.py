@@ -32,7 +32,7 @@ def _add_oracle(sub) -> None:
     p = sub.add_parser(
         "oracle",
         help="exact optimum of a scenario by dynamic programming",
-        description="Compute the exact optimal trajectory (maximum expected collected data, SPEC section 8) "
+        description="Compute the exact optimal trajectory (maximum expected collected data, docs/model.md section 8) "
         "of a scenario in its true world by dynamic programming over (lattice position, battery).",
     )
     p.add_argument("scenario", help="scenario TOML file, or a builtin scenario name (paper)")
@@ -281,7 +281,7 @@ def _add_train(sub) -> None:
         "train",
         help="train one method for E real episodes, scored after each against the exact optimum",
         description="Train one method on a scenario. After every real episode the greedy policy's flight is "
-        "scored by its expected data in the true world over the DP optimum (SPEC section 8). With --out, "
+        "scored by its expected data in the true world over the DP optimum (docs/model.md section 8). With --out, "
         "the run is checkpointed atomically after each real episode and --resume continues it.",
     )
     p.add_argument("scenario", help="scenario TOML file, or a builtin scenario name (paper)")

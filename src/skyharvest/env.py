@@ -1,7 +1,7 @@
 """Gymnasium environment of the data-harvesting MDP (paper section III) on any ``World``.
 
 Observation: float32 Box [x / Lx, y / Ly, battery / b_max] in [0, 1]^3.
-Actions: Discrete(5) — 0 hover, 1 right, 2 left, 3 up, 4 down (SPEC section 6).
+Actions: Discrete(5) — 0 hover, 1 right, 2 left, 3 up, 4 down (docs/model.md section 6).
 Reward: the data collected in the step minus lambda when the safety controller overrides the action.
 ``reward="sampled"`` (default; a real flight) draws i.i.d. shadowing from the env's ``np_random`` and
 reports the measurements in ``info``; ``reward="expected"`` returns E[C] and skips sampling.
@@ -22,14 +22,20 @@ ENV_ID = "skyharvest/DataHarvest-v0"
 
 
 class DataHarvestEnv(gym.Env):
+    """The MDP on ``world``, or on the true world of ``scenario`` (a ``Scenario``, a file or a builtin name).
+
+    ``gymnasium.make("skyharvest/DataHarvest-v0", scenario=...)`` builds it; so does ``world=`` any World,
+    e.g. a learned one, to train any Gymnasium agent inside the learned world.
+    """
+
     metadata = {"render_modes": []}
 
-    def __init__(self, world: World | None = None, scenario: str = "paper", penalty: float | None = None,
+    def __init__(self, world: World | None = None, scenario="paper", penalty: float | None = None,
                  reward: str = "sampled"):
         if world is None:
-            from .scenario import load_scenario
+            from .scenario import Scenario, load_scenario
 
-            sc = load_scenario(scenario)
+            sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
             world = sc.world()
             penalty = sc.penalty if penalty is None else penalty
         if reward not in ("sampled", "expected"):

@@ -1,4 +1,4 @@
-"""Exact line-of-sight between a UAV and ground nodes against the city's boxes (SPEC section 4).
+"""Exact line-of-sight between a UAV and ground nodes against the city's boxes (docs/model.md section 4).
 
 A segment is blocked when it meets the *interior* of some box: touching a wall, edge or roof is LoS.
 ``los_reference`` is the plain numpy oracle (every segment against every box); ``LosIndex`` is the fast

@@ -1,4 +1,4 @@
-"""The exact optimum (SPEC section 8) by dynamic programming, and the expected data of any flight.
+"""The exact optimum (docs/model.md section 8) by dynamic programming, and the expected data of any flight.
 
 Works on any ``World``: on the true world it gives the benchmark every method is scored against; on a
 learned world it is the model-aided planner.
@@ -16,6 +16,8 @@ from .world import ACTIONS, COST_HALF, World
 
 @dataclass(frozen=True)
 class Plan:
+    """An optimal flight: its expected data, its actions and the lattice positions it visits."""
+
     expected_data: float
     actions: list[int]
     trajectory: np.ndarray  # (T+1, 2), start included
@@ -100,6 +102,7 @@ def fly(world: World, actions, safety: SafetyController | None = None, ignore_ex
 
 
 def expected_data(world: World, actions, safety: SafetyController | None = None, ignore_extra: bool = False) -> float:
+    """Expected data of an action sequence flown under the safety controller (``fly``)."""
     return fly(world, actions, safety, ignore_extra).expected_data
 
 

@@ -1,4 +1,4 @@
-"""The safety controller (SPEC section 7, paper eq. 11-13): every episode ends at v_F with battery 0."""
+"""The safety controller (docs/model.md section 7, paper eq. 11-13): every episode ends at v_F with battery 0."""
 
 from __future__ import annotations
 

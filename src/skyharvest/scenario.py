@@ -1,4 +1,4 @@
-"""Scenario files (SPEC section 2): TOML in, a validated scenario out, or one clear error line.
+"""Scenario files (docs/model.md section 2): TOML in, a validated scenario out, or one clear error line.
 
 Structure and types are checked by pydantic (strict: a string is never a number, unknown keys are
 refused); the checks that need the city (nodes inside buildings, the tallest roof) run after the city
@@ -35,7 +35,7 @@ class _Strict(BaseModel):
 
 
 class GeneratorSpec(_Strict):
-    """Procedural Manhattan city (SPEC section 3); every number is a parameter."""
+    """Procedural Manhattan city (docs/model.md section 3); every number is a parameter."""
 
     size: PositivePair = [600.0, 800.0]
     seed: int = Field(0, ge=0)  # numpy's default_rng refuses negative seeds
@@ -338,7 +338,7 @@ def _check_against_city(spec: ScenarioSpec, city: City, origin: str) -> None:
 
 
 def _inside_union(city: City, xy: np.ndarray, z: float) -> bool:
-    """Whether (x, y) at height z is interior to the union of the footprints (SPEC 3: the city is the union).
+    """Whether (x, y) at height z is interior to the union of the footprints (docs/model.md section 3).
 
     ``City.inside_building`` tests each box's interior alone, so a point on a wall two touching boxes share
     (the generator's lots touch exactly) passes it although it is inside the solid. Such a point is interior

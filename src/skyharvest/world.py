@@ -1,6 +1,6 @@
 """The world: city + nodes + channel, and everything fixed about it tabulated per lattice step.
 
-A ``World`` answers, for every lattice position p and action a (SPEC section 6), the S sample points of
+A ``World`` answers, for every lattice position p and action a (docs/model.md section 6), the S sample points of
 the step, their LoS flags and mean gains towards every node, and the step's expected data E[C]. The true
 world holds the true nodes and the true channel; a learned world (``learn.learned_world``) holds anchors,
 estimated positions and a learned channel. The environment and the planner see only this class.
@@ -16,7 +16,7 @@ import numpy as np
 from .channel import Channel, Radio, expected_rate, link_geometry, rate_from_snr_db
 from .city import City
 
-# Actions in SPEC order: 0 hover, 1 right, 2 left, 3 up, 4 down.
+# Actions in the order of docs/model.md section 6: 0 hover, 1 right, 2 left, 3 up, 4 down.
 ACTIONS = np.array([[0, 0], [1, 0], [-1, 0], [0, 1], [0, -1]], dtype=int)
 ACTION_NAMES = ("hover", "right", "left", "up", "down")
 HOVER = 0

@@ -32,6 +32,8 @@ class ModelAidedConfig:
 
 @dataclass(frozen=True)
 class TrainConfig:
+    """Every training setting (``skyharvest config`` prints them as TOML); defaults are the paper's."""
+
     dqn: DQNConfig = field(default_factory=DQNConfig)
     model: ModelAidedConfig = field(default_factory=ModelAidedConfig)
     obs_encoding: str = "onehot-battery"  # raw | onehot | onehot-battery (agents/features.py)

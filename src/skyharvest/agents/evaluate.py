@@ -1,4 +1,4 @@
-"""Scoring (SPEC section 8): the trajectory a greedy policy flies, by expected data in the true world."""
+"""Scoring (docs/model.md section 8): the trajectory a greedy policy flies, by expected data in the true world."""
 
 from __future__ import annotations
 

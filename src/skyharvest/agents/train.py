@@ -27,6 +27,8 @@ RESULT = "result.json"
 
 @dataclass
 class RunResult:
+    """One run: the score after every real episode (``curve``), the optimum, the final estimates."""
+
     method: str
     seed: int
     optimum: float

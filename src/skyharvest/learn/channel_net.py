@@ -15,7 +15,7 @@ Design, each choice measured (``benchmarks/bench_localization.py`` reruns the co
 
 * Inputs are normalised: distance enters as log10(d) (``distance_feature="log"``), then log10(d) and phi
   are standardised with the training set's (weighted) mean and spread; w stays 0/1; the target is
-  standardised too. The channel error is judged over the whole map (SPEC section 8), yet random flights
+  standardised too. The channel error is judged over the whole map (docs/model.md section 8), yet random flights
   only see the anchors out to ~450 m while map links reach ~830 m: the fit must extrapolate, and a
   network fed raw d does so far worse.
 * Roughness penalty (``roughness``, default 1e-2): the training loss adds the mean squared second

@@ -8,7 +8,7 @@ and ``planner.optimal_plan`` run on it unchanged.
 ``run_pipeline`` flies N real episodes in the true world with a seeded uniformly random *safe* policy
 (uniform over ``env.safe_action_mask()``, so the safety controller never overrides), logs every
 measurement, learns the channel from the anchors, localizes the unknown nodes and reports estimates,
-errors and the channel RMSE (SPEC section 8). Flight f of a run with seed s draws its actions and its
+errors and the channel RMSE (docs/model.md section 8). Flight f of a run with seed s draws its actions and its
 shadowing from ``SeedSequence([s, f])``; flight ids continue after those of an existing log, so flights
 added to a saved log are new flights, not replays.
 """
@@ -50,7 +50,7 @@ def fly_random_safe(world: World, log: MeasurementLog, flights: int, seed: int, 
         done = False
         while not done:
             safe = np.flatnonzero(env.safe_action_mask())
-            if len(safe) == 0:  # cannot happen under SPEC section 7; refuse rather than loop
+            if len(safe) == 0:  # cannot happen under docs/model.md section 7; refuse rather than loop
                 raise LearningError(f"no safe action at state {env.state}")
             _, _, done, _, info = env.step(int(rng.choice(safe)))
             m = info["measurements"]
@@ -91,7 +91,7 @@ def learned_world(scenario, channel: LearnedChannel, estimates, name: str = "lea
 
 
 def channel_rmse(true_world: World, channel) -> dict[str, float | None]:
-    """SPEC section 8: RMSE (dB) of the learned against the true mean gain over every sample point of the
+    """docs/model.md section 8: RMSE (dB) of the learned against the true mean gain over every sample point of the
     lattice steps and every true node, LoS and NLoS apart (None for a class with no link)."""
     pred = np.asarray(channel.mean_gain_db(true_world.distance, true_world.elevation, true_world.los), dtype=float)
     err = pred - true_world.mean_gain_db
