@@ -47,9 +47,10 @@ def off_lattice_campaign(scenario, n_points: int, rng: np.random.Generator, path
     mean = par["beta_db"] - 10 * par["alpha"] * np.log10(d)
     lines = ["flight,x,y,node,gain_db,z"]
     for u in range(n_points):
+        x, y = (float(v) for v in xy[u])
         for _ in range(S):
-            g = mean[u] + par["sigma_db"][u] * rng.standard_normal(len(nodes))
-            lines += [f"{u * 5 // n_points},{xy[u, 0]!r},{xy[u, 1]!r},{k},{g[k]!r},{h!r}" for k in range(len(nodes))]
+            g = (mean[u] + par["sigma_db"][u] * rng.standard_normal(len(nodes))).tolist()
+            lines += [f"{u * 5 // n_points},{x!r},{y!r},{k},{g[k]!r},{float(h)!r}" for k in range(len(nodes))]
     path.write_text("\n".join(lines) + "\n")
 
 

@@ -72,6 +72,9 @@ def main() -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", action="store_true", help="print one JSON object")
     args = p.parse_args()
+    import torch
+
+    torch.set_num_threads(1)  # small networks: one thread is fastest, and fair to a shared machine
 
     scenario = sh.load_scenario(args.scenario)
     # 1) Real flights in the true world, then the channel and the unknown nodes learned from them.

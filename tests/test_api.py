@@ -93,17 +93,34 @@ def test_plan_optimum_example(tmp_path):
     assert again.returncode != 0 and "already exists" in again.stderr  # never overwritten silently
 
 
-@pytest.mark.parametrize("algo", ["dqn", "ppo"])
-def test_sb3_learned_world_example(tmp_path, algo):
+def test_sb3_learned_world_example(tmp_path):
     path = write_tiny(tmp_path, battery=6.0)
-    out = _example(EXAMPLES / "sb3_learned_world.py", path, "--flights", "2", "--algo", algo, "--timesteps", "600",
+    out = _example(EXAMPLES / "sb3_learned_world.py", path, "--flights", "1", "--algo", "dqn", "--timesteps", "600",
                    "--json", cwd=tmp_path)
     assert out.returncode == 0, out.stderr[-2000:]
     js = json.loads(out.stdout.strip().splitlines()[-1])
-    assert js["real_flights"] == 2 and js["timesteps_in_learned_world"] == 600 and js["algo"] == algo
+    assert js["real_flights"] == 1 and js["timesteps_in_learned_world"] == 600 and js["algo"] == "dqn"
     # the score is the true-world value of the agent's flight over the true optimum, recomputed here
     world = sh.load_scenario(path).world()
     assert js["optimum"] == pytest.approx(sh.optimal_plan(world).expected_data, rel=1e-12)
     assert 0.0 < js["score"] <= 1.0 + 1e-12
     assert js["score"] == pytest.approx(js["expected_data"] / js["optimum"], rel=1e-12)
     assert len(js["localization_error_m"]) == 2  # the tiny scenario's two unknown nodes
+
+
+def test_sb3_example_ppo_and_its_greedy_flight(tiny):
+    """The example's PPO agent and greedy flight, in process (the DQN run above covers the script)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("sb3_example", EXAMPLES / "sb3_learned_world.py")
+    ex = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(ex)
+    world = tiny.world()
+    env = ex.make_env(world, tiny.penalty)
+    assert env.observation_space.shape == (ex.ObsEncoder(world, "onehot-battery").dim,)
+    model = ex.make_agent("ppo", env, 256, seed=0)
+    model.learn(total_timesteps=256)
+    chosen = ex.greedy_actions(model, world, tiny.penalty)
+    flight = sh.fly(world, chosen)  # the chosen actions make a complete episode
+    assert sum(1 if a == 0 else 2 for a in flight.executed) == world.battery_half  # hover 0.5, move 1
+    assert flight.trajectory[-1].tolist() == list(tiny.uav.end) and flight.expected_data > 0

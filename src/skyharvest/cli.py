@@ -153,6 +153,8 @@ def _run_localize(args) -> int:
         r = report.channel_rmse_db
         fmt = lambda v: "n/a" if v is None else f"{v:.3f}"  # noqa: E731
         print(f"scenario: {scenario.source}")
+        if given:
+            print(f"campaign: {args.measurements}")
         print(f"flights: {report.flights} ({report.new_flights} new), measurements: {report.measurements}")
         for e in report.estimates:
             x, y = e.position
