@@ -253,3 +253,62 @@ def test_paper_city_as_geojson_gives_the_paper_optimum(tmp_path, capsys):
     (tmp_path / "paper-geojson.toml").write_text(toml)
     assert main(["oracle", str(tmp_path / "paper-geojson.toml"), "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["optimal_expected_data"] == pytest.approx(130.8009, rel=1e-3)
+
+
+def test_an_osm_style_export_becomes_a_usable_scenario(tmp_path, capsys):
+    """lon/lat footprints with OSM tags (string heights, levels, a courtyard, a rotated block), converted
+    by the command line and flown: the optimum of the scenario built on it is computed."""
+    fwd = Transformer.from_crs("+proj=tmerc +lat_0=48.85 +lon_0=2.35 +ellps=WGS84", "EPSG:4326", always_xy=True)
+
+    def lonlat(ring):
+        return [list(fwd.transform(x, y)) for x, y in ring]
+
+    a = math.radians(20)
+    rotated = [(120 + 30 * math.cos(a) * u - 15 * math.sin(a) * v, 20 + 30 * math.sin(a) * u + 15 * math.cos(a) * v)
+               for u, v in ((0, 0), (1, 0), (1, 1), (0, 1), (0, 0))]
+    feats = [
+        {"type": "Feature", "id": "way/1", "properties": {"building": "yes", "height": "18 m"},
+         "geometry": {"type": "Polygon", "coordinates": [lonlat(rect(20, 20, 60, 60)), lonlat(rect(30, 30, 50, 50))]}},
+        {"type": "Feature", "id": "way/2", "properties": {"building": "apartments", "building:levels": "5"},
+         "geometry": {"type": "MultiPolygon", "coordinates": [[lonlat(rect(20, 80, 50, 100))],
+                                                              [lonlat(rect(60, 80, 70, 120))]]}},
+        {"type": "Feature", "id": "way/3", "properties": {"height": 9}, "geometry": {
+            "type": "Polygon", "coordinates": [lonlat(rotated)]}},
+    ]
+    (tmp_path / "osm.geojson").write_text(json.dumps({"type": "FeatureCollection", "features": feats}))
+    assert main(["city", "--from-geojson", str(tmp_path / "osm.geojson"), "--size", "200", "150",
+                 str(tmp_path / "city.json")]) == 0
+    out = capsys.readouterr().out
+    assert "from 3 footprints" in out and "+proj=tmerc" in out and "heights from 2 height, 1 levels" in out
+    city = load_city(tmp_path / "city.json")
+    assert sorted(set(city.boxes[:, 4].tolist())) == [9.0, 15.0, 18.0]
+    # the frame starts at the footprints' south-west corner, metric (20, 20): the courtyard centre is open
+    xs = city.boxes[city.boxes[:, 4] == 18.0]
+    assert city.boxes[:, :2].min(axis=0) == pytest.approx([0, 0], abs=0.01)  # slabs of slightly turned walls
+    assert covered(xs[:, :4], np.array([[5.0, 20.0], [35.0, 20.0]])).all()  # the courtyard's ring ...
+    assert not covered(xs[:, :4], np.array([[20.0, 20.0]])).any()  # ... around an open centre
+    scenario = f"""
+[city]
+file = "city.json"
+[uav]
+start = [0.0, 0.0]
+end = [150.0, 150.0]
+altitude = 40.0
+step = 50.0
+battery = 10.0
+samples_per_step = 4
+[channel]
+tx_power_dbm = 20.0
+noise_dbm = -80.0
+los = {{ alpha = 2.27, beta_db = -30.0, sigma_db = 1.4 }}
+nlos = {{ alpha = 3.64, beta_db = -35.0, sigma_db = 2.2 }}
+[[nodes]]
+position = [45.0, 5.0]
+known = true
+[[nodes]]
+position = [190.0, 140.0]
+"""
+    (tmp_path / "osm.toml").write_text(scenario)
+    assert main(["oracle", str(tmp_path / "osm.toml"), "--json"]) == 0
+    plan = json.loads(capsys.readouterr().out)
+    assert plan["optimal_expected_data"] > 0 and plan["trajectory"][-1] == [150.0, 150.0]
