@@ -25,8 +25,9 @@ test: setup
 bench: setup          # core model: world, DP, env, LoS, scaling (~2 min)
 	$(BIN)/python benchmarks/run_all.py
 
-bench-learn: setup    # channel learning and localization, 10 seeds (~5 min)
+bench-learn: setup    # channel learning and localization, 10 seeds (~5 min); from imported campaigns (~5 min)
 	$(BIN)/python benchmarks/bench_localization.py
+	$(BIN)/python benchmarks/bench_campaign.py
 
 bench-agents: setup   # real episodes to 95 %, 10 seeds (~25 min), and our DQN vs Stable-Baselines3 (~10 min)
 	$(BIN)/python benchmarks/sample_efficiency.py
