@@ -16,7 +16,7 @@ Steps (each resumable; rerunning skips what is done):
 1. write the scenario files into OUT/scenarios/ and trace the ray-traced world once (the on-disk cache
    then serves every run);
 2. the sweep (``experiments.sweep``) of the four methods x seeds x levels into OUT/sweep; every score is the
-   SPEC section 8 evaluation in the true, ray-traced world over its own DP optimum;
+   docs/model.md section 8 evaluation in the true, ray-traced world over its own DP optimum;
 3. learning diagnostics per level: ``run_pipeline`` with 5 random flights, the learned channel's RMSE
    against the ray-traced gains (LoS / NLoS by the true class) and the localization errors: where the
    model-aided methods lose (the NLoS fit, the map);

@@ -149,7 +149,7 @@ def test_a_box_between_node_and_uav_removes_the_los_path():
     los = w.los[:, 0]
     assert 10 < (~los).sum() < len(los) - 10  # both classes present
     ps = _path_solver_los(sc, w)[:, 0]
-    # Segments that only touch the tower (an edge or corner exactly) are LoS by SPEC section 4; Sionna's
+    # Segments that only touch the tower (an edge or corner exactly) are LoS by docs/model.md section 4; Sionna's
     # float32 ray test may call them blocked. The LoS ray follows the exact geometry there (checked below).
     graze = _touches_closed_box(np.array([50.0, 20.0, 1.5]), w.points_xy, 30.0, (35.0, 35.0, 65.0, 65.0, 25.0)) & los
     assert graze.sum() >= 1  # the lattice does graze the tower's corner edges

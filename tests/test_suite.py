@@ -79,7 +79,7 @@ def test_every_scenario_loads_and_builds_a_world(suite_dir, manifest):
 
     assert manifest["n"] == N and manifest["seed"] == SEED and len(manifest["scenarios"]) == N
     for e in manifest["scenarios"]:
-        sc = load_scenario(suite_dir / e["file"])  # the SPEC section 2 validator on the written file
+        sc = load_scenario(suite_dir / e["file"])  # the docs/model.md section 2 validator on the written file
         world = sc.world()
         assert world.lattice.n == e["params"]["lattice_positions"] <= 300
         assert np.isfinite(world.step_data).all() and world.step_data.max() > 0

@@ -1,6 +1,6 @@
 """The city as a triangle mesh for ray tracing: the boundary surface of the union of its boxes.
 
-The city is the union of solid boxes (SPEC section 3), and boxes overlap (the EURECOM city has 484
+The city is the union of solid boxes (docs/model.md section 3), and boxes overlap (the EURECOM city has 484
 overlapping pairs). Writing every box's six faces would leave walls inside other buildings and
 doubled coplanar walls, which a ray tracer reflects off. So each cluster of touching or overlapping
 boxes is cut on the grid of its own x, y and z coordinates, cells are marked solid or air, and a face

@@ -38,7 +38,7 @@ def _add_oracle(sub) -> None:
     p = sub.add_parser(
         "oracle",
         help="exact optimum of a scenario by dynamic programming",
-        description="Compute the exact optimal trajectory (maximum expected collected data, SPEC section 8) "
+        description="Compute the exact optimal trajectory (maximum expected collected data, docs/model.md section 8) "
         "of a scenario in its true world by dynamic programming over (lattice position, battery).",
     )
     p.add_argument("scenario", help="scenario TOML file, or a builtin scenario name (paper)")
@@ -80,20 +80,28 @@ def _run_oracle(args) -> int:
 def _add_localize(sub) -> None:
     p = sub.add_parser(
         "localize",
-        help="fly random safe episodes, learn the channel from the anchors and localize the unknown nodes",
-        description="Fly N real episodes in the true world with a seeded uniformly random safe policy, log "
-        "every measurement, learn the channel network from the anchors' measurements (classified by the 3D "
-        "map) and localize every unknown node by map-aware PSO (paper section IV-A). Reports each node's "
-        "estimate and error and the channel RMSE for LoS and NLoS (SPEC section 8).",
+        help="learn the channel from the anchors and localize the unknown nodes, from random safe flights "
+        "or from a measurement campaign",
+        description="Fly N real episodes in the true world with a seeded uniformly random safe policy (or read "
+        "a measurement campaign with --measurements), log every measurement, learn the channel network from "
+        "the anchors' measurements (classified by the 3D map) and localize every unknown node by map-aware "
+        "PSO (paper section IV-A). Reports each node's estimate and its error against the scenario's node "
+        "position, and the channel RMSE for LoS and NLoS (docs/model.md section 8).",
     )
     p.add_argument("scenario", help="scenario TOML file, or a builtin scenario name (paper)")
-    p.add_argument("--flights", default="5", metavar="N", help="real episodes to fly (>= 1, default 5)")
+    p.add_argument("--flights", default=None, metavar="N", help="real episodes to fly (default 5; with "
+                   "--measurements default 0: learn from the campaign alone)")
+    p.add_argument("--measurements", metavar="FILE", help="measurement campaign (.csv or .parquet, columns "
+                   "flight,x,y,node,gain_db and optional z; docs/model.md section 11) to learn from")
+    p.add_argument("--export-measurements", metavar="FILE", help="write every measurement used (the flown "
+                   "flights, and the --measurements / --log ones) as a campaign file (.csv or .parquet)")
     p.add_argument("--seed", default="0", metavar="S", help="random seed (>= 0; same seed, same result)")
     p.add_argument("--json", action="store_true", help="print one JSON object {estimates, channel_rmse_db, "
                    "measurements, seconds, ...} on stdout")
     p.add_argument("--plot", metavar="FILE.png", help="learned vs true channel, and the map with true and "
                    "estimated nodes")
-    p.add_argument("--force", action="store_true", help="overwrite an existing --plot or --save-log file")
+    p.add_argument("--force", action="store_true", help="overwrite an existing --plot, --save-log or "
+                   "--export-measurements file")
     p.add_argument("--save-log", metavar="FILE.npz", help="write every measurement (earlier --log ones included)")
     p.add_argument("--log", metavar="FILE.npz", help="add the measurements of an earlier --save-log of this scenario")
     _add_no_cache(p)
@@ -111,13 +119,18 @@ def _whole_number(option: str, text: str, low: int) -> int:
 
 
 def _run_localize(args) -> int:
+    from .learn.campaign import check_output, read_campaign, write_campaign
     from .learn.learned_world import run_pipeline
     from .learn.log import MeasurementLog, scenario_fingerprint
     from .scenario import load_scenario
 
-    flights = _whole_number("--flights", args.flights, 1)
+    if args.measurements is not None and args.log is not None:
+        raise SkyharvestError("--measurements and --log: pass one source of earlier measurements, not both")
+    given = args.measurements is not None
+    flights = _whole_number("--flights", args.flights or ("0" if given else "5"), 0 if given else 1)
     seed = _whole_number("--seed", args.seed, 0)
     _check_png(args.plot, args.force)
+    check_output(args.export_measurements, args.force)
     if args.save_log is not None:
         out = Path(args.save_log)
         if out.suffix.lower() != ".npz":
@@ -128,10 +141,14 @@ def _run_localize(args) -> int:
     earlier = None
     if args.log is not None:
         earlier = MeasurementLog.load(args.log, n_nodes=len(scenario.nodes_xy), fingerprint=scenario_fingerprint(scenario))
+    if given:
+        earlier = read_campaign(args.measurements, scenario, option="--measurements")
     result = run_pipeline(scenario, flights, seed, log=earlier)
     report = result.report
     if args.save_log is not None:
         result.log.save(args.save_log, overwrite=args.force)
+    if args.export_measurements is not None:
+        write_campaign(result.log, args.export_measurements, scenario.uav.altitude, overwrite=args.force)
     if args.plot:
         from .learn.plots import localization_figure
         from .plotting import save_figure
@@ -144,6 +161,8 @@ def _run_localize(args) -> int:
         r = report.channel_rmse_db
         fmt = lambda v: "n/a" if v is None else f"{v:.3f}"  # noqa: E731
         print(f"scenario: {scenario.source}")
+        if given:
+            print(f"campaign: {args.measurements}")
         print(f"flights: {report.flights} ({report.new_flights} new), measurements: {report.measurements}")
         for e in report.estimates:
             x, y = e.position
@@ -154,45 +173,105 @@ def _run_localize(args) -> int:
             print(f"note: {note}")
         if args.save_log:
             print(f"log: {args.save_log}")
+        if args.export_measurements:
+            print(f"measurements: {args.export_measurements}")
         if args.plot:
             print(f"figure: {args.plot}")
     return 0
 
 
 # ---- city -----------------------------------------------------------------------------------------
+_GENERATOR_OPTIONS = ("seed", "block", "street", "lots", "height_scale", "height_range", "fill")
+_GEOJSON_OPTIONS = ("crs", "height_key", "levels_key", "resolution", "default_height")
+
+
 def _add_city(sub) -> None:
     p = sub.add_parser(
         "city",
-        help="generate a Manhattan-grid city and save it as a city file",
-        description="Generate a procedural city (SPEC section 3: blocks separated by streets, split into lots, "
-        "Rayleigh heights truncated to a range) and write it as a JSON city file usable in a scenario.",
+        help="write a city file: a generated Manhattan grid, or real building footprints from GeoJSON",
+        description="Generate a procedural city (docs/model.md section 3: blocks separated by streets, split "
+        "into lots, Rayleigh heights truncated to a range), or with --from-geojson convert building footprints "
+        "(Polygon / MultiPolygon features, e.g. an OpenStreetMap export) into boxes (docs/model.md section 12), "
+        "and write it as a JSON city file usable in a scenario.",
     )
-    p.add_argument("out", metavar="FILE.json", help="city file to write (refused if it exists, unless --force)")
-    p.add_argument("--size", type=float, nargs=2, default=[600.0, 800.0], metavar=("LX", "LY"), help="map size [m]")
-    p.add_argument("--seed", type=int, default=0, help="random seed of the lots and heights")
-    p.add_argument("--block", type=float, nargs=2, default=[80.0, 100.0], metavar=("BX", "BY"),
-                   help="block size [m]")
-    p.add_argument("--street", type=float, default=20.0, help="street width [m]")
-    p.add_argument("--lots", type=int, nargs=2, default=[2, 2], metavar=("NX", "NY"), help="lots per block")
-    p.add_argument("--height-scale", type=float, default=15.0, help="Rayleigh scale of building heights [m]")
-    p.add_argument("--height-range", type=float, nargs=2, default=[5.0, 40.0], metavar=("LO", "HI"),
-                   help="heights are truncated to this range [m]")
-    p.add_argument("--fill", type=float, default=1.0, help="probability that a lot holds a building")
-    p.add_argument("--name", help="city name (default: derived from size and seed)")
+    p.add_argument("out", metavar="OUT.json", help="city file to write (refused if it exists, unless --force)")
+    p.add_argument("--size", type=float, nargs=2, default=None, metavar=("LX", "LY"), help="map size [m] "
+                   "(generator default 600 800; GeoJSON default: the footprints' bounding box from the origin)")
+    g = p.add_argument_group("generated city")
+    g.add_argument("--seed", type=int, help="random seed of the lots and heights (default 0)")
+    g.add_argument("--block", type=float, nargs=2, metavar=("BX", "BY"), help="block size [m] (default 80 100)")
+    g.add_argument("--street", type=float, help="street width [m] (default 20)")
+    g.add_argument("--lots", type=int, nargs=2, metavar=("NX", "NY"), help="lots per block (default 2 2)")
+    g.add_argument("--height-scale", type=float, help="Rayleigh scale of building heights [m] (default 15)")
+    g.add_argument("--height-range", type=float, nargs=2, metavar=("LO", "HI"),
+                   help="heights are truncated to this range [m] (default 5 40)")
+    g.add_argument("--fill", type=float, help="probability that a lot holds a building (default 1)")
+    j = p.add_argument_group("real city from GeoJSON")
+    j.add_argument("--from-geojson", metavar="FILE.geojson", help="building footprints to convert")
+    j.add_argument("--crs", choices=["lonlat", "metric"], help="coordinates: lonlat (GeoJSON's default; "
+                   "projected to a local transverse Mercator, origin at the footprints' south-west corner) or "
+                   "metric (metres, taken as they are)")
+    j.add_argument("--height-key", metavar="KEY", help="property holding the height, e.g. 12 or \"12 m\" "
+                   "(default height)")
+    j.add_argument("--levels-key", metavar="KEY", help="property holding the number of levels, used x 3 m when "
+                   "there is no height (default building:levels)")
+    j.add_argument("--default-height", type=float, metavar="H", help="height [m] of footprints with neither "
+                   "(default: such a footprint is refused)")
+    j.add_argument("--resolution", type=float, metavar="R", help="widest slab [m] when a non-rectangular "
+                   "footprint is cut into boxes (default 1)")
+    p.add_argument("--name", help="city name (default: derived from size and seed, or the GeoJSON file name)")
     p.add_argument("--force", action="store_true", help="overwrite an existing file")
     p.set_defaults(run=_run_city)
 
 
 def _run_city(args) -> int:
+    from .city import save_city
+
+    out = Path(args.out)
+    if out.exists() and not args.force:  # before any work
+        raise SkyharvestError(f"{out}: already exists (refusing to overwrite; remove it or pass --force)")
+    if args.from_geojson is not None:
+        given = [o for o in _GENERATOR_OPTIONS if getattr(args, o) is not None]
+        if given:
+            raise SkyharvestError(f"--{given[0].replace('_', '-')}: a generator option; it has no meaning "
+                                  "with --from-geojson")
+        from .city_geojson import city_from_geojson
+
+        kw = {k: getattr(args, k) for k in _GEOJSON_OPTIONS if getattr(args, k) is not None}
+        city, rep = city_from_geojson(args.from_geojson, size=args.size, name=args.name, **kw)
+        save_city(city, out, overwrite=args.force)
+        worst = "" if rep.worst is None or rep.approximated == 0 else (
+            f", worst {100 * rep.worst[1]:.2f} % ({rep.worst[0]})")
+        print(f"wrote {args.out}: {len(city.boxes)} boxes from {rep.features} footprints ({rep.exact} exact "
+              f"rectangles, {rep.approximated} approximated), {city.size[0]:g} x {city.size[1]:g} m, heights "
+              f"{city.boxes[:, 4].min():.1f}-{city.max_height:.1f} m")
+        print(f"area error: {rep.area_error:.2f} m^2 of {rep.footprint_area:.2f} m^2 "
+              f"({100 * rep.relative_area_error:.3f} %){worst}")
+        h = rep.heights
+        print(f"heights from {h['height']} height, {h['levels']} levels, {h['default']} default; "
+              f"{rep.clipped} footprints clipped to the map, {rep.dropped} dropped")
+        if rep.projection:
+            lon, lat = rep.origin_lonlat
+            print(f"frame: {rep.projection}, origin (south-west corner) at lon {lon:.7f}, lat {lat:.7f}")
+        return 0
+    given = [o for o in _GEOJSON_OPTIONS if getattr(args, o) is not None]
+    if given:
+        raise SkyharvestError(f"--{given[0].replace('_', '-')}: needs --from-geojson")
+    return _run_city_generator(args, save_city)
+
+
+def _run_city_generator(args, save_city) -> int:
     from pydantic import ValidationError
 
-    from .city import generate_city, save_city
+    from .city import generate_city
     from .errors import ScenarioError
     from .scenario import GeneratorSpec, _first_error
 
+    given = {k: getattr(args, k) for k in _GENERATOR_OPTIONS if getattr(args, k) is not None}
+    if args.size is not None:
+        given["size"] = args.size
     try:
-        g = GeneratorSpec(size=args.size, seed=args.seed, block=args.block, street=args.street, lots=args.lots,
-                          height_scale=args.height_scale, height_range=args.height_range, fill=args.fill)
+        g = GeneratorSpec(**given)  # its defaults are the generator's defaults
     except ValidationError as exc:
         raise ScenarioError(f"city: --{_first_error(exc).replace('_', '-')}") from None
     city = generate_city(size=tuple(g.size), seed=g.seed, block=tuple(g.block), street=g.street,
@@ -245,7 +324,7 @@ def _add_train(sub) -> None:
         "train",
         help="train one method for E real episodes, scored after each against the exact optimum",
         description="Train one method on a scenario. After every real episode the greedy policy's flight is "
-        "scored by its expected data in the true world over the DP optimum (SPEC section 8). With --out, "
+        "scored by its expected data in the true world over the DP optimum (docs/model.md section 8). With --out, "
         "the run is checkpointed atomically after each real episode and --resume continues it.",
     )
     p.add_argument("scenario", help="scenario TOML file, or a builtin scenario name (paper)")
@@ -256,6 +335,9 @@ def _add_train(sub) -> None:
     p.add_argument("--out", metavar="DIR", help="run directory: checkpoint.pt, result.json, final.png")
     p.add_argument("--resume", action="store_true", help="continue the checkpointed run in --out")
     p.add_argument("--config", metavar="FILE.toml", help="training settings (see `skyharvest config`)")
+    p.add_argument("--measurements", metavar="FILE", help="model-aided methods: start the measurement log from "
+                   "this campaign (.csv or .parquet, docs/model.md section 11) and learn the world from it "
+                   "before the first real flight; its flights are not counted as real episodes")
     p.add_argument("--json", action="store_true", help="print the result as one JSON object on stdout")
     p.add_argument("--plot", metavar="FILE.png", help="final trajectory with estimated vs true nodes (Fig. 2)")
     p.add_argument("--force", action="store_true", help="overwrite an existing --plot file")
@@ -277,7 +359,7 @@ def _run_train(args) -> int:
     cfg = load_train_config(args.config)
     scenario = load_scenario(args.scenario)
     result = train(scenario, args.method, args.seed, args.real_episodes, cfg, out=args.out, resume=args.resume,
-                   progress=not args.quiet, tensorboard=args.tensorboard)
+                   progress=not args.quiet, tensorboard=args.tensorboard, measurements=args.measurements)
     if args.plot or args.out:
         from .experiments.report import figure_trajectory
         from .plotting import save_figure

@@ -122,7 +122,7 @@ def _grid(rng: np.random.Generator, lo: int, hi: int, unit: float = 1.0) -> floa
 
 
 def _outside_buildings(city: City, xy: np.ndarray, z: float) -> bool:
-    # The scenario validator's two tests (SPEC 3: the city is the union of the boxes).
+    # The scenario validator's two tests (docs/model.md section 3: the city is the union of the boxes).
     return bool(city.inside_map(xy)[0]) and not bool(city.inside_building(xy, z)[0]) and not _inside_union(city, xy, z)
 
 
