@@ -1,0 +1,234 @@
+"""Generalization (issue 8): the model-aided methods on a suite of random scenarios unlike the paper's.
+
+    .venv/bin/python benchmarks/generalization.py [--n 30] [--suite-seed 0] [--seeds 3] [--jobs 2]
+        [--out results/generalize] [--backend local|ray] [--ray-address ADDR]
+
+1. Writes a suite of ``--n`` scenarios (``skyharvest scenarios``' writer) into OUT/suite.
+2. Runs model-aided planning (``model-aided-dp``, ``--dp-episodes`` real episodes, default 5) and model-aided
+   DQN (``model-aided``, ``--ma-episodes``, default 10) on every scenario for seeds 0..S-1 with the
+   default settings, through ``skyharvest.experiments.sweep`` (resumable: rerunning skips finished runs;
+   ``--backend ray`` for a cluster), and standard DQN on the first ``--dqn-scenarios`` scenarios (seed 0,
+   ``--dqn-episodes``, default 300) for context.
+3. Localization after 5 random safe flights (``run_pipeline``) on every scenario and seed (cached per
+   run in OUT/localization/).
+4. Summarises against the targets: planning reaches 95 % of the optimum within 3 real episodes in >= 95 %
+   of runs, model-aided DQN within 10 in >= 90 %; localization median <= 3 m and 90th percentile
+   <= 15 m; per-tag rates; worst final scores; wall time (target: the whole benchmark <= 45 min here).
+
+Scores are docs/model.md section 8 evaluations (the method's greedy flight in the true world over the DP
+optimum). "Real episodes to 95 %" is the smallest e with the score >= 0.95 at e and at every later
+evaluation of the run (so a run of E episodes can only show e <= E). Writes
+``benchmarks/results/generalization.json`` and ``docs/figures/generalization.png`` atomically, prints
+markdown tables; nothing is asserted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import sys
+import time
+from datetime import datetime, timezone
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent
+RESULTS = HERE / "results"
+TARGETS = {"dp_within": 3, "dp_rate": 0.95, "ma_within": 10, "ma_rate": 0.90, "loc_median_m": 3.0, "loc_p90_m": 15.0,
+           "wall_minutes": 45.0}
+
+
+def _localize_one(scenario_path: str, seed: int, out: str) -> dict:
+    """5 random flights, learning and localization of one (scenario, seed); cached as a JSON file."""
+    import numba
+    import torch
+
+    from skyharvest._io import atomic_write_json
+    from skyharvest.learn.learned_world import run_pipeline
+    from skyharvest.scenario import load_scenario
+
+    path = Path(out) / f"{Path(scenario_path).stem}__seed{seed}.json"
+    if path.exists():
+        return json.loads(path.read_text())
+    torch.set_num_threads(1)
+    numba.set_num_threads(1)
+    t = time.process_time()
+    r = run_pipeline(load_scenario(scenario_path), 5, seed)
+    row = {"scenario": Path(scenario_path).stem, "seed": seed, "errors_m": [e.error_m for e in r.estimates],
+           "uncertainty_m": [e.uncertainty_m for e in r.estimates], "channel_rmse_db": r.report.channel_rmse_db,
+           "cpu_seconds": time.process_time() - t}
+    atomic_write_json(path, row, overwrite=True)
+    return row
+
+
+def _quantiles(values) -> dict:
+    v = np.asarray([x for x in values if x is not None], dtype=float)
+    if not len(v):
+        return {}
+    return {"median": float(np.median(v)), "p90": float(np.quantile(v, 0.9)), "max": float(v.max()), "n": int(len(v))}
+
+
+def _method_summary(runs: list[dict], within: int, tags: dict) -> dict:
+    to95 = [r["real_episodes_to_95"] for r in runs]
+    reached = [t for t in to95 if t is not None]
+    ok = [t is not None and t <= within for t in to95]
+    finite = np.array([np.inf if t is None else t for t in to95], dtype=float)
+    per_tag = {}
+    for tag in sorted({t for ts in tags.values() for t in ts}):
+        sel = [o for r, o in zip(runs, ok) if tag in tags[r["scenario_stem"]]]
+        if sel:
+            per_tag[tag] = {"runs": len(sel), "success_rate": float(np.mean(sel))}
+    worst = min(runs, key=lambda r: r["curve"][-1]["score"])
+    return {
+        "runs": len(runs), "within": within, "success_rate": float(np.mean(ok)), "reached_95": len(reached),
+        "to95_median": float(np.median(finite)), "to95_p90": float(np.quantile(finite, 0.9)),
+        "final_score_min": float(worst["curve"][-1]["score"]), "final_score_worst_run": worst["run"],
+        "final_score_median": float(np.median([r["curve"][-1]["score"] for r in runs])),
+        "seconds_median": float(np.median([r["seconds"] for r in runs])),
+        "failures": sorted(r["run"] for r, o in zip(runs, ok) if not o), "per_tag": per_tag,
+        "to95": {r["run"]: r["real_episodes_to_95"] for r in runs},
+    }
+
+
+def _figure(summary: dict, loc_errors: list[float], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from skyharvest.plotting import save_figure
+
+    fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4))
+    for m, label, color in (("model-aided-dp", "model-aided planning", "tab:purple"),
+                            ("model-aided", "model-aided DQN", "tab:red")):
+        s = summary["methods"].get(m)
+        if not s:
+            continue
+        to95 = np.array([np.inf if v is None else v for v in s["to95"].values()], dtype=float)
+        xs = np.arange(0, int(np.nanmax(np.where(np.isfinite(to95), to95, 0))) + 2)
+        a.step(xs, [(to95 <= x).mean() for x in xs], where="post", color=color, lw=2,
+               label=f"{label} ({s['runs']} runs)")
+        a.axvline(s["within"], color=color, ls=":", lw=1)
+    a.axhline(0.95, color="0.5", lw=0.8, ls="--")
+    a.set_xlabel("real episodes")
+    a.set_ylabel("fraction of runs at >= 95 % of the optimum for good")
+    a.set_ylim(0, 1.02)
+    a.legend(loc="lower right", fontsize=8)
+    a.set_title(f"{summary['suite']['n']} random scenarios x {summary['seeds']} seeds")
+    e = np.sort(np.asarray(loc_errors, dtype=float))
+    b.step(np.maximum(e, 1e-2), np.arange(1, len(e) + 1) / len(e), where="post", color="tab:blue", lw=2)
+    for q, ls in ((0.5, "--"), (0.9, ":")):
+        b.axvline(np.quantile(e, q), color="0.4", ls=ls, lw=1, label=f"{int(q * 100)}th pct {np.quantile(e, q):.1f} m")
+    b.set_xscale("log")
+    b.set_xlabel("localization error after 5 random flights [m]")
+    b.set_ylabel("fraction of unknown nodes")
+    b.legend(fontsize=8)
+    b.set_title(f"{len(e)} node estimates")
+    fig.tight_layout()
+    save_figure(fig, path, overwrite=True)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--n", type=int, default=30)
+    ap.add_argument("--suite-seed", type=int, default=0)
+    ap.add_argument("--seeds", type=int, default=3)
+    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--out", type=Path, default=ROOT / "results" / "generalize")
+    ap.add_argument("--backend", choices=["local", "ray"], default="local")
+    ap.add_argument("--ray-address")
+    ap.add_argument("--dp-episodes", type=int, default=5)
+    ap.add_argument("--ma-episodes", type=int, default=10)
+    ap.add_argument("--dqn-scenarios", type=int, default=3)
+    ap.add_argument("--dqn-episodes", type=int, default=300)
+    ap.add_argument("--results", type=Path, default=RESULTS / "generalization.json")
+    ap.add_argument("--figure", type=Path, default=ROOT / "docs" / "figures" / "generalization.png")
+    args = ap.parse_args(argv)
+
+    from joblib import Parallel, delayed
+
+    from skyharvest._io import atomic_write_json
+    from skyharvest.experiments.report import load_runs
+    from skyharvest.experiments.suite import write_suite
+    from skyharvest.experiments.sweep import sweep
+
+    t0 = time.perf_counter()
+    suite_dir = args.out / "suite"
+    if not (suite_dir / "suite.json").exists():
+        write_suite(suite_dir, args.n, args.suite_seed)
+    manifest = json.loads((suite_dir / "suite.json").read_text())
+    files = [str(suite_dir / s["file"]) for s in manifest["scenarios"]][: args.n]
+    tags = {Path(s["file"]).stem: s["tags"] for s in manifest["scenarios"]}
+    timings = {}
+    t = time.perf_counter()
+    sweep(files, ["model-aided-dp", "model-aided"], args.seeds,
+          f"model-aided-dp={args.dp_episodes},model-aided={args.ma_episodes}", args.out / "sweep",
+          backend=args.backend, jobs=args.jobs, ray_address=args.ray_address, progress=True)
+    timings["model_aided_sweep_s"] = time.perf_counter() - t
+    t = time.perf_counter()
+    if args.dqn_scenarios > 0:
+        sweep(files[: args.dqn_scenarios], ["dqn"], 1, str(args.dqn_episodes), args.out / "sweep-dqn",
+              backend=args.backend, jobs=args.jobs, ray_address=args.ray_address, progress=True)
+    timings["dqn_sweep_s"] = time.perf_counter() - t
+    t = time.perf_counter()
+    loc_dir = args.out / "localization"
+    loc_dir.mkdir(parents=True, exist_ok=True)
+    loc = Parallel(n_jobs=args.jobs, backend="loky")(
+        delayed(_localize_one)(f, s, str(loc_dir)) for f in files for s in range(args.seeds))
+    timings["localization_s"] = time.perf_counter() - t
+    wall = time.perf_counter() - t0
+
+    runs = load_runs(args.out / "sweep")
+    for r in runs:
+        r["scenario_stem"] = Path(r["scenario_arg"]).stem
+        r["run"] = f"{r['scenario_stem']}/seed{r['seed']}"
+    summary = {
+        "benchmark": "generalization", "date": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "machine": {"cpus": os.cpu_count(), "python": sys.version.split()[0], "platform": platform.platform()},
+        "suite": {"n": args.n, "seed": args.suite_seed, "tags": {k: sum(k in v for v in tags.values())
+                                                                for k in sorted({t for v in tags.values() for t in v})}},
+        "seeds": args.seeds, "targets": TARGETS, "timings_s": timings, "wall_minutes": wall / 60.0,
+        "methods": {},
+    }
+    for m, within in (("model-aided-dp", TARGETS["dp_within"]), ("model-aided", TARGETS["ma_within"])):
+        rs = [r for r in runs if r["method"] == m]
+        if rs:
+            summary["methods"][m] = _method_summary(rs, within, tags)
+    dqn = load_runs(args.out / "sweep-dqn") if (args.out / "sweep-dqn" / "runs").is_dir() else []
+    summary["dqn_context"] = [{"scenario": Path(r["scenario_arg"]).stem, "seed": r["seed"],
+                               "real_episodes": len(r["curve"]), "real_episodes_to_95": r["real_episodes_to_95"],
+                               "final_score": r["curve"][-1]["score"]} for r in dqn]
+    errors = [e for row in loc for e in row["errors_m"]]
+    rmse = {c: _quantiles([row["channel_rmse_db"][c] for row in loc]) for c in ("los", "nlos")}
+    summary["localization"] = {"flights": 5, "errors_m": _quantiles(errors), "channel_rmse_db": rmse,
+                               "cpu_seconds": _quantiles([row["cpu_seconds"] for row in loc]),
+                               "beyond_15_m": int(np.sum(np.asarray(errors) > 15.0)), "estimates": len(errors)}
+    ma_final = [r["localization_error_m"] for r in runs if r.get("localization_error_m")]
+    summary["localization"]["final_in_runs_m"] = _quantiles([e for v in ma_final for e in v])
+    atomic_write_json(args.results, summary, overwrite=True)
+    _figure(summary, errors, args.figure)
+
+    fmt = lambda v: "not reached" if v is None or not math.isfinite(v) else f"{v:g}"  # noqa: E731
+    print("| method | runs | target | success | to 95 % median / p90 | worst final score | time/run (s) |")
+    print("|---|---:|---|---:|---:|---:|---:|")
+    for m, s in summary["methods"].items():
+        rate = TARGETS["dp_rate"] if m == "model-aided-dp" else TARGETS["ma_rate"]
+        print(f"| {m} | {s['runs']} | within {s['within']} in >= {rate:.0%} | {s['success_rate']:.1%} | "
+              f"{fmt(s['to95_median'])} / {fmt(s['to95_p90'])} | {s['final_score_min']:.3f} | {s['seconds_median']:.1f} |")
+    L = summary["localization"]["errors_m"]
+    print(f"\nlocalization after 5 flights: median {L['median']:.2f} m (<= 3), p90 {L['p90']:.2f} m (<= 15), "
+          f"max {L['max']:.1f} m over {L['n']} estimates")
+    for d in summary["dqn_context"]:
+        print(f"standard DQN {d['scenario']} seed {d['seed']}: to 95 % {fmt(d['real_episodes_to_95'])} "
+              f"of {d['real_episodes']}, final {d['final_score']:.3f}")
+    print(f"wall {wall / 60:.1f} min (<= 45); results {args.results}; figure {args.figure}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
