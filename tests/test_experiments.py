@@ -5,7 +5,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -16,6 +15,7 @@ from skyharvest.experiments.sweep import parse_real_episodes, sweep
 from skyharvest.errors import SkyharvestError
 
 from conftest import write_tiny
+from waiting import rows, wait_for
 
 FAST = {"dqn": {"hidden": [16], "learning_starts": 16, "updates_per_step": 1, "batch_size": 16}}
 
@@ -70,34 +70,47 @@ def test_failing_run_is_isolated_and_recorded(tmp_path):
 
 @pytest.mark.slow
 def test_sweep_survives_sigkill(tmp_path):
+    from skyharvest.agents.config import TrainConfig
+    from skyharvest.agents.train import train
+    from skyharvest.scenario import load_scenario
+
     sc = write_tiny(tmp_path)
     out = tmp_path / "sw"
     cfg = tmp_path / "fast.toml"
     cfg.write_text('[dqn]\nhidden = [16]\nlearning_starts = 16\nupdates_per_step = 1\nbatch_size = 16\n')
-    cmd = [sys.executable, "-m", "skyharvest.cli", "sweep", sc, "--methods", "dqn", "--seeds", "4",
-           "--real-episodes", "40", "--out", str(out), "--config", str(cfg), "--quiet"]
+    cmd = [sys.executable, "-m", "skyharvest.cli", "sweep", sc, "--methods", "dqn", "--seeds", "3",
+           "--real-episodes", "30", "--out", str(out), "--config", str(cfg), "--quiet"]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
-    deadline = time.time() + 120
-    while time.time() < deadline and len(list((out / "runs").glob("*.json"))) < 1:
-        time.sleep(0.05)
+
+    def finished():
+        return sorted(p.name for p in (out / "runs").glob("*.json") if not p.name.endswith(".error.json"))
+
+    def in_flight():  # a run with no summary yet that has checkpointed 3 episodes
+        done = {n[: -len(".json")] for n in finished()}
+        return [w for w in (out / "work").glob("*") if w.name not in done and rows(w / "events.jsonl") >= 3
+                and (w / "checkpoint.pt").exists()]
+
+    wait_for(lambda: len(finished()) >= 1 and in_flight(), proc, "one finished run and one run in flight")
     os.killpg(proc.pid, signal.SIGKILL)
     proc.wait()
-    done_before = {p.name: p.read_text() for p in (out / "runs").glob("*.json")}
-    assert 1 <= len(done_before) < 4
+    done_before = {n: (out / "runs" / n).read_text() for n in finished()}
+    assert 1 <= len(done_before) < 3 and not list((out / "runs").glob("*.error.json"))
+    interrupted = in_flight()[0].name
     r = subprocess.run(cmd, capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
-    after = {p.name: p.read_text() for p in (out / "runs").glob("*.json")}
-    assert sorted(after) == [f"tiny__dqn__seed{s}.json" for s in range(4)]  # nothing lost, nothing doubled
+    after = {n: (out / "runs" / n).read_text() for n in finished()}
+    assert sorted(after) == [f"tiny__dqn__seed{s}.json" for s in range(3)]  # nothing lost, nothing doubled
     for name, text in done_before.items():
         assert after[name] == text
+    ev = [json.loads(line)["real_episodes"] for line in (out / "work" / interrupted / "events.jsonl").read_text().splitlines()]
+    assert ev == list(range(1, 31))  # the interrupted run's log: every episode once
     # The interrupted runs resumed from their checkpoints to the same result as unbroken runs.
-    ref = tmp_path / "ref"
-    subprocess.run([*cmd[:-5], "--out", str(ref), "--config", str(cfg), "--quiet"], check=True,
-                   capture_output=True)
-    for s in range(4):
-        a = json.loads((out / f"runs/tiny__dqn__seed{s}.json").read_text())
-        b = json.loads((ref / f"runs/tiny__dqn__seed{s}.json").read_text())
-        assert a["curve"] == b["curve"]
+    conf = TrainConfig.from_dict({"dqn": {"hidden": [16], "learning_starts": 16, "updates_per_step": 1,
+                                          "batch_size": 16}})
+    scenario = load_scenario(sc)
+    for s in range(3):
+        a = json.loads(after[f"tiny__dqn__seed{s}.json"])
+        assert a["curve"] == train(scenario, "dqn", s, 30, conf).to_json()["curve"]
 
 
 def test_report_on_synthetic_sweep(tmp_path):

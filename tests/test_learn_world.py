@@ -12,6 +12,8 @@ from skyharvest.learn.localize import NodeEstimate
 from skyharvest.learn.log import MeasurementLog
 from skyharvest.planner import fly, optimal_plan
 
+import reference as ref
+
 
 @pytest.fixture(scope="module")
 def run(paper, paper_world):
@@ -43,11 +45,24 @@ def test_report_contents(paper, run):
     assert set(js["estimates"][0]) >= {"node", "position", "error_m"}
 
 
-def test_random_safe_flights_never_need_the_controller(paper, paper_world):
+def test_random_safe_flights_never_need_the_controller(paper, paper_world, monkeypatch):
+    seen = []
+    step = DataHarvestEnv.step
+
+    def spy(self, action):
+        out = step(self, action)
+        seen.append((out[4]["overridden"], out[4]["action"] == int(action), out[1] == out[4]["data"]))
+        return out
+
+    monkeypatch.setattr(DataHarvestEnv, "step", spy)
     log = MeasurementLog.for_scenario(paper)
     steps = fly_random_safe(paper_world, log, flights=2, seed=9)
+    assert len(seen) == steps > 0
+    assert seen == [(False, True, True)] * steps  # never overridden, flown as chosen, no penalty
     assert len(log) == steps * paper.uav.samples_per_step * len(paper.nodes_xy)
     assert set(np.unique(log.flight)) == {0, 1}
+    for f in (0, 1):  # each flight's last sample point is v_F
+        np.testing.assert_allclose(log.uav_xy[log.flight == f][-1], paper.uav.end)
     # flight ids continue in an existing log, and new flights are new draws, not replays
     fly_random_safe(paper_world, log, flights=1, seed=9)
     assert log.next_flight() == 3
@@ -59,10 +74,8 @@ def test_learned_world_plugs_into_env_and_planner(paper, paper_world, run):
     world = run.world()
     est = estimated_positions(paper, run.estimates)
     np.testing.assert_array_equal(world.nodes_xy[paper.known], paper.nodes_xy[paper.known])
-    np.testing.assert_array_equal(world.nodes_xy[~paper.known], est[~paper.known])
-    np.testing.assert_array_equal(world.sigma_db, np.where(world.los, paper.channel.los.sigma_db,
-                                                           paper.channel.nlos.sigma_db))
-    np.testing.assert_allclose(world.mean_gain_db, run.channel.mean_gain_db(world.distance, world.elevation, world.los))
+    np.testing.assert_array_equal(world.nodes_xy[~paper.known], [e.position for e in run.estimates])
+    _check_tables(paper, world, run.channel, est)
     assert world.points_xy.shape == paper_world.points_xy.shape
     env = DataHarvestEnv(world)
     env.reset(seed=0)
@@ -80,9 +93,55 @@ def test_learned_world_plugs_into_env_and_planner(paper, paper_world, run):
     assert fly(paper_world, plan.actions).expected_data > 0.9 * true_opt
 
 
-def test_channel_rmse_of_the_truth_is_zero(paper, paper_world):
-    r = channel_rmse(paper_world, paper.channel)
-    assert r == {"los": 0.0, "nlos": 0.0}
+class _Offset:
+    """The true channel plus a known error per class, optionally growing with distance (error = k d / 100)."""
+
+    def __init__(self, channel, los_err, nlos_err, per_100m=False):
+        self.channel, self.los_err, self.nlos_err, self.per_100m = channel, los_err, nlos_err, per_100m
+
+    def mean_gain_db(self, distance, elevation, los):
+        err = np.where(los, self.los_err, self.nlos_err) * (np.asarray(distance) / 100 if self.per_100m else 1.0)
+        return self.channel.mean_gain_db(distance, elevation, los) + err
+
+    def sigma_db(self, los):
+        return self.channel.sigma_db(los)
+
+
+def test_channel_rmse_hand_values(paper, paper_world):
+    assert channel_rmse(paper_world, paper.channel) == {"los": 0.0, "nlos": 0.0}
+    r = channel_rmse(paper_world, _Offset(paper.channel, 3.0, -4.0))
+    assert r["los"] == pytest.approx(3.0, rel=1e-12) and r["nlos"] == pytest.approx(4.0, rel=1e-12)
+    r = channel_rmse(paper_world, _Offset(paper.channel, 0.75, 0.0))  # classes reported apart
+    assert r["los"] == pytest.approx(0.75, rel=1e-12) and r["nlos"] == 0.0
+
+
+def test_channel_rmse_runs_over_every_step_point_and_node(tiny):
+    """With an error growing with distance the RMSE depends on the link set: rebuilt from the SPEC."""
+    world = tiny.world()
+    lat = world.lattice
+    pts = np.unique(np.round(np.concatenate([ref.step_points(tiny, xy, a) for xy in lat.positions
+                                             for a in range(5) if ref.on_lattice(tiny, ref.move(tiny, xy, a))]),
+                             9), axis=0)
+    _, _, los = ref.links(tiny, pts)
+    uav = np.column_stack([pts, np.full(len(pts), tiny.uav.altitude)])
+    d = np.linalg.norm(uav[:, None, :] - np.column_stack([tiny.nodes_xy, np.zeros(len(tiny.nodes_xy))])[None], axis=2)
+    assert los.any() and not los.all()
+    r = channel_rmse(world, _Offset(tiny.channel, 1.0, 2.0, per_100m=True))
+    assert r["los"] == pytest.approx(np.sqrt(np.mean((d[los] / 100) ** 2)), rel=1e-9)
+    assert r["nlos"] == pytest.approx(np.sqrt(np.mean((2 * d[~los] / 100) ** 2)), rel=1e-9)
+
+
+def _check_tables(scenario, world, channel, nodes_xy, every=7):
+    """A learned world's gains and sigmas at links rebuilt from scratch to ``nodes_xy`` (every 7th point)."""
+    pts = world.points_xy[::every]
+    mu_true, sigma, los = ref.links(scenario, pts, nodes_xy)
+    uav = np.column_stack([pts, np.full(len(pts), scenario.uav.altitude)])
+    nod = np.column_stack([nodes_xy, np.full(len(nodes_xy), scenario.node_height)])
+    diff = uav[:, None, :] - nod[None, :, :]
+    d = np.linalg.norm(diff, axis=2)
+    phi = np.arcsin(np.hypot(diff[..., 0], diff[..., 1]) / d)
+    np.testing.assert_array_equal(world.sigma_db[::every], sigma)
+    np.testing.assert_allclose(world.mean_gain_db[::every], channel.mean_gain_db(d, phi, los), rtol=1e-9, atol=1e-9)
 
 
 def test_estimates_must_cover_the_unknown_nodes(paper, run):
@@ -106,8 +165,11 @@ def test_world_learner_matches_pipeline_and_round_trips(paper, run):
     learner = WorldLearner(paper, seed=3)
     assert learner.estimates is None and learner.world() is None
     world = learner.update(run.log)
-    np.testing.assert_array_equal(learner.estimates, estimated_positions(paper, run.estimates))
-    np.testing.assert_array_equal(world.mean_gain_db, run.world().mean_gain_db)
+    est = learner.estimates
+    np.testing.assert_array_equal(est[paper.known], paper.nodes_xy[paper.known])  # anchors as known
+    np.testing.assert_array_equal(est[~paper.known], [e.position for e in run.estimates])  # same seed, same search
+    assert (np.linalg.norm(est - paper.nodes_xy, axis=1) < 25.0).all()
+    _check_tables(paper, world, learner.channel, est)
     other = WorldLearner(paper, seed=3)
     other.load_state_dict(learner.state_dict())
     np.testing.assert_array_equal(other.estimates, learner.estimates)

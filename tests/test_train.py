@@ -5,7 +5,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -13,10 +12,12 @@ import pytest
 
 from skyharvest.agents.config import TrainConfig
 from skyharvest.agents.train import METHODS, RunContext, StandardDQN, train
-from skyharvest.planner import expected_data, fly
+from skyharvest.planner import optimal_plan
 from skyharvest.scenario import load_scenario
 
+import reference as ref
 from conftest import write_tiny
+from waiting import rows, wait_for
 
 SMALL = {"dqn": {"hidden": [32, 32], "learning_starts": 32, "batch_size": 32, "updates_per_step": 2},
          "model": {"sim_episodes": 20, "sim_parallel": 8},
@@ -47,14 +48,11 @@ def _curve(res):
 @pytest.mark.parametrize("method", METHODS)
 def test_evaluation_is_the_true_value_of_the_flown_actions(tiny6, method):
     res = train(tiny6, method, 0, 3, cfg())
-    world = tiny6.world()
-    ctx = RunContext(tiny6, 0, cfg())
-    assert res.optimum == pytest.approx(ctx.optimum)
+    assert res.optimum == pytest.approx(ref.trajectory_value(tiny6, optimal_plan(tiny6.world()).actions), rel=1e-9)
     for c in res.curve:
-        # the stored actions are as executed: flying them again is never overridden
-        flight = fly(world, c["actions"], ctx.safety)
-        assert not any(flight.overridden)
-        assert c["expected_data"] == pytest.approx(expected_data(world, c["actions"], ctx.safety), rel=1e-12)
+        # the stored actions are as executed (flying them again is never overridden: the reference asserts
+        # it), and their value is recomputed from the SPEC alone, not by planner.fly
+        assert c["expected_data"] == pytest.approx(ref.trajectory_value(tiny6, c["actions"]), rel=1e-9)
         assert c["score"] == pytest.approx(c["expected_data"] / res.optimum, rel=1e-12)
         assert 0.0 <= c["score"] <= 1.0 + 1e-12
     if method.startswith("model-aided"):
@@ -133,12 +131,10 @@ def test_resume_after_sigkill_equals_the_unbroken_run(tiny_file, tiny6, tmp_path
     cmd = [sys.executable, "-m", "skyharvest.cli", "train", tiny_file, "--method", "model-aided", "--seed", "2",
            "--real-episodes", "6", "--out", str(out), "--config", str(conf), "--json"]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, env=env)
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
     ckpt = out / "checkpoint.pt"
-    deadline = time.time() + 120
-    while time.time() < deadline and not ckpt.exists():
-        time.sleep(0.05)
-    time.sleep(0.3)
+    # Killed once episode 2 is logged: its checkpoint may or may not be written yet, episodes 3-6 are not.
+    wait_for(lambda: rows(out / "events.jsonl") >= 2 and ckpt.exists(), proc, "episode 2 in events.jsonl")
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     assert ckpt.exists() and not (out / "result.json").exists()

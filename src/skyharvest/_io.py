@@ -37,3 +37,16 @@ def atomic_write_text(path: str | os.PathLike, text: str, *, overwrite: bool = F
 
 def atomic_write_json(path: str | os.PathLike, obj: Any, *, overwrite: bool = False) -> Path:
     return atomic_write_text(path, json.dumps(obj, indent=1) + "\n", overwrite=overwrite)
+
+
+def read_json_object(path: Path, what: str) -> dict:
+    """A JSON object the tool wrote (manifest, run summary, error record); one error line for anything else."""
+    try:
+        data = json.loads(Path(path).read_bytes())
+    except OSError as exc:
+        raise SkyharvestError(f"{path}: unreadable {what} ({exc.strerror or type(exc).__name__})") from None
+    except (ValueError, RecursionError) as exc:  # bad UTF-8, bad JSON, absurd nesting or numbers
+        raise SkyharvestError(f"{path}: unreadable {what} ({' '.join(str(exc).split())[:120]})") from None
+    if not isinstance(data, dict):
+        raise SkyharvestError(f"{path}: unreadable {what} (not a JSON object)")
+    return data

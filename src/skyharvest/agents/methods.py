@@ -29,7 +29,7 @@ from .dqn import DQNAgent
 from .evaluate import greedy_rollout
 from .features import ObsEncoder
 from .map_features import MapObsEncoder
-from .schedules import epsilon
+from .schedules import count_episode, epsilon
 from .simulate import train_in_world, update_from
 
 METHODS = ("model-aided", "dqn", "map-dqn", "model-aided-dp")
@@ -87,9 +87,7 @@ class _DQNMethod:
         return on_step
 
     def _tick(self) -> None:
-        self.t += 1
-        if self.t % self.agent.cfg.target_sync == 0:
-            self.agent.sync_target()
+        self.t = count_episode(self.agent, self.t)
 
     def localization_error(self):
         return None
@@ -185,7 +183,7 @@ class ModelAidedDQN(_ModelAided, _DQNMethod):
 
     def real_episode(self, e: int) -> None:
         agent, m = self.agent, self.ctx.cfg.model
-        self.t += 1  # line 5
+        self._tick()  # line 5 (theta does not change in phases 1-2, so syncing here or after them is the same)
         # 1) Real-world experiment: the greedy policy, validated by the safety controller (lines 7-15).
         store, log = self._store(self.real_buffer), self._log_step(e)
 

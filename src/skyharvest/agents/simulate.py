@@ -7,7 +7,7 @@ import numpy as np
 from ..vector_env import VectorHarvest
 from .buffers import ReplayBuffer, sample_union
 from .dqn import DQNAgent
-from .schedules import epsilon
+from .schedules import count_episode, epsilon
 
 
 def update_from(agent: DQNAgent, buffers: list[ReplayBuffer], encode) -> float:
@@ -26,7 +26,7 @@ def train_in_world(agent: DQNAgent, vec: VectorHarvest, episodes: int, sim_buffe
 
     Each gradient step samples M transitions uniformly from the simulated buffer and the extra (real)
     buffers together. ``t`` counts episodes as in Algorithm 1: epsilon decays with it, and the target net
-    is synced whenever it reaches a multiple of N_target. Returns the new t.
+    is synced whenever it reaches a multiple of N_target (``schedules.count_episode``). Returns the new t.
     """
     cfg = agent.cfg
     t = t0
@@ -46,9 +46,7 @@ def train_in_world(agent: DQNAgent, vec: VectorHarvest, episodes: int, sim_buffe
                 for _ in range(cfg.updates_per_step):
                     update_from(agent, buffers, encode)
             for _ in range(int((active & term).sum())):
-                t += 1
-                if t % cfg.target_sync == 0:
-                    agent.sync_target()
+                t = count_episode(agent, t)
             active &= ~term
             obs = next_obs
         done_episodes += n

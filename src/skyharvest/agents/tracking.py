@@ -38,7 +38,7 @@ class RunTracker:
         if first_episode <= 1 or not path.exists():
             return []
         rows = []
-        for line in path.read_text().splitlines():
+        for line in path.read_text(errors="replace").splitlines():  # bytes that are not UTF-8: a foreign line
             try:
                 if json.loads(line)["real_episodes"] < first_episode:
                     rows.append(line)

@@ -101,8 +101,10 @@ def train(scenario, method: str, seed: int, real_episodes: int, cfg: TrainConfig
     if bar is not None:
         bar.close()
     tracker.close()
-    result.seconds = elapsed0 + time.perf_counter() - t_start
-    if out is not None and len(result.curve) == real_episodes:
+    # A resumed finished run is reported as it was; only a result.json that a kill prevented is written.
+    finished_before = done == real_episodes
+    result.seconds = elapsed0 if finished_before else elapsed0 + time.perf_counter() - t_start
+    if out is not None and len(result.curve) == real_episodes and not (finished_before and (out / RESULT).exists()):
         atomic_write_json(out / RESULT, result.to_json(), overwrite=True)
         runner_final = getattr(runner, "learned_world", None)
         if runner_final is not None:

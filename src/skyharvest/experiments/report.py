@@ -7,12 +7,11 @@ Outputs go to ``DIR/report/`` (or ``--report-dir``), each written atomically.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
 
-from .._io import atomic_write_text
+from .._io import atomic_write_text, read_json_object
 from ..errors import SkyharvestError
 
 METHOD_LABELS = {
@@ -33,17 +32,14 @@ def load_runs(sweep_dir: str | Path) -> list[dict]:
     for p in sorted(runs_dir.glob("*.json")):
         if p.name.endswith(".error.json"):
             continue
-        try:
-            d = json.loads(p.read_text())
-        except (OSError, json.JSONDecodeError) as exc:
-            raise SkyharvestError(f"{p}: unreadable run summary ({exc})") from None
+        d = read_json_object(p, "run summary")
         if d.get("status") == "ok":
             out.append(d)
     return out
 
 
 def load_errors(sweep_dir: str | Path) -> list[dict]:
-    return [json.loads(p.read_text()) for p in sorted((Path(sweep_dir) / "runs").glob("*.error.json"))]
+    return [read_json_object(p, "error record") for p in sorted((Path(sweep_dir) / "runs").glob("*.error.json"))]
 
 
 def curves_frame(runs: list[dict]):

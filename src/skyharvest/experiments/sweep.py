@@ -20,7 +20,7 @@ import traceback
 from dataclasses import dataclass
 from pathlib import Path
 
-from .._io import atomic_write_json
+from .._io import atomic_write_json, read_json_object
 from ..errors import SkyharvestError
 
 MANIFEST = "manifest.json"
@@ -72,9 +72,14 @@ def parse_real_episodes(text: str, methods: list[str]) -> dict[str, int]:
 
 def plan_runs(scenarios: list[str], methods: list[str], seeds: list[int], episodes: dict[str, int]) -> list[RunSpec]:
     runs = [RunSpec(s, m, seed, episodes[m]) for s in scenarios for m in methods for seed in seeds]
-    ids = [r.run_id for r in runs]
-    if len(set(ids)) != len(ids):
-        raise SkyharvestError("two scenarios share a file name; give them distinct names")
+    seen: dict[str, RunSpec] = {}
+    for r in runs:
+        if r.run_id in seen:
+            other = seen[r.run_id]
+            why = ("two scenarios share a file name; give them distinct names" if other.scenario != r.scenario
+                   else "a method or a seed is given twice")
+            raise SkyharvestError(f"run {r.run_id} appears twice: {why}")
+        seen[r.run_id] = r
     return runs
 
 
@@ -117,10 +122,9 @@ def run_one(spec: RunSpec, out_dir: str, config: dict, tensorboard: bool = False
 def write_or_check_manifest(out: Path, settings: dict) -> None:
     path = out / MANIFEST
     if path.exists():
-        try:
-            old = json.loads(path.read_text())
-        except (OSError, json.JSONDecodeError) as exc:
-            raise SkyharvestError(f"{path}: unreadable manifest ({exc})") from None
+        old = read_json_object(path, "manifest")
+        if not isinstance(old.get("settings"), dict):
+            raise SkyharvestError(f"{path}: not a sweep manifest (no settings); use another --out")
         if old.get("settings") != settings:
             keys = sorted(k for k in set(old.get("settings", {})) | set(settings)
                           if old.get("settings", {}).get(k) != settings.get(k))
@@ -132,7 +136,17 @@ def write_or_check_manifest(out: Path, settings: dict) -> None:
 
 
 def pending(out: Path, runs: list[RunSpec]) -> list[RunSpec]:
-    return [r for r in runs if not (out / "runs" / f"{r.run_id}.json").exists()]
+    """Runs without a finished summary; a summary that is not one of ours is refused, never overwritten."""
+    todo = []
+    for r in runs:
+        path = out / "runs" / f"{r.run_id}.json"
+        if not path.exists():
+            todo.append(r)
+            continue
+        d = read_json_object(path, "run summary")
+        if d.get("status") != "ok" or d.get("run_id") != r.run_id:
+            raise SkyharvestError(f"{path}: not a finished run of this sweep; remove it to redo the run")
+    return todo
 
 
 def sweep(scenarios: list[str], methods: list[str], seeds: int | list[int], real_episodes: str | int,
