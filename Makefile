@@ -5,7 +5,7 @@ BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.installed
 TORCH   := torch==2.13.0
 
-.PHONY: setup demo test bench bench-learn bench-agents bench-sweep bench-all clean
+.PHONY: setup demo test mutate bench bench-learn bench-agents bench-sweep bench-all clean
 
 setup: $(STAMP)
 
@@ -21,6 +21,14 @@ demo: setup
 
 test: setup
 	$(BIN)/python -m pytest -q
+
+# Mutation testing ([tool.mutmut] in pyproject.toml); hours of CPU for every module: MUTANTS="glob ..." picks
+# mutants by name (e.g. MUTANTS="skyharvest.vector_env*"), results in mutants/ (`mutmut results`).
+MUTANTS ?=
+mutate: setup
+	$(BIN)/python -c "import mutmut" 2>/dev/null || $(BIN)/python -m pip install --quiet "mutmut>=3.8,<4"
+	env -u PYTHONPATH nice -n 10 $(BIN)/mutmut run --max-children 2 $(MUTANTS)
+	$(BIN)/mutmut export-cicd-stats 2>/dev/null || true
 
 bench: setup          # core model: world, DP, env, LoS, scaling (~2 min)
 	$(BIN)/python benchmarks/run_all.py
@@ -38,4 +46,4 @@ bench-sweep: setup    # 1 vs 2 local workers (~3 min)
 bench-all: bench bench-learn bench-agents bench-sweep
 
 clean:
-	rm -rf $(VENV) build *.egg-info src/*.egg-info
+	rm -rf $(VENV) build *.egg-info src/*.egg-info mutants

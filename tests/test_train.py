@@ -122,6 +122,7 @@ def test_resume_equals_the_unbroken_run(tiny6, tmp_path, method):
     assert ra["curve"] == rb["curve"]
 
 
+@pytest.mark.slow
 def test_resume_after_sigkill_equals_the_unbroken_run(tiny_file, tiny6, tmp_path):
     from skyharvest.agents.config import config_to_toml
 
