@@ -205,7 +205,7 @@ def test_checkpoint_of_ours_with_a_broken_state_is_refused(sc, partial_run, tmp_
     ({"scenario": "other"}, "another scenario"),
     ({"cfg": {"dqn": {"lr": 5e-4}}}, "another config"),
     ({"total": 1}, "already has 2 real episodes (> 1)"),
-])
+], ids=["method", "seed", "scenario", "config", "done>total"])
 def test_resume_refuses_another_run_and_loses_nothing(sc, partial_run, tmp_path, change, text):
     import shutil
 
@@ -245,3 +245,32 @@ def test_resume_of_a_finished_run_rewrites_nothing(sc, tmp_path):
     assert json.loads((out / "result.json").read_text())["curve"] == json.loads(before["result.json"])["curve"]
     assert {k: v for k, v in _snapshot(out).items() if k != "result.json"} == \
         {k: v for k, v in before.items() if k != "result.json"}
+
+
+# ---- the other files the tool reads back ---------------------------------------------------------------
+def test_a_measurement_log_with_pickled_objects_never_runs(sc, tmp_path):
+    from skyharvest.errors import LearningError
+    from skyharvest.learn.log import MeasurementLog
+
+    marker = tmp_path / "pwned"
+    path = tmp_path / "log.npz"
+    good = MeasurementLog.for_scenario(sc).state_dict()
+    np.savez(path, **{**good, "gain_db": np.array([Evil(marker)], dtype=object)})
+    with pytest.raises(LearningError) as exc:
+        MeasurementLog.load(path)
+    assert "unreadable" in _one_line(exc) and not marker.exists()
+
+
+@pytest.mark.parametrize("name, reader", [("config.toml", "config"), ("city.json", "city"),
+                                          ("scenario.toml", "scenario")])
+def test_other_inputs_refuse_binary_garbage_in_one_line(tmp_path, name, reader):
+    from skyharvest.agents.config import load_train_config
+    from skyharvest.city import load_city
+    from skyharvest.scenario import load_scenario as load
+
+    path = tmp_path / name
+    path.write_bytes(pickle.dumps(Evil(tmp_path / "pwned")) + b"\xff\xfe")
+    with pytest.raises(SkyharvestError) as exc:
+        {"config": load_train_config, "city": load_city, "scenario": load}[reader](path)
+    _one_line(exc)
+    assert not (tmp_path / "pwned").exists()

@@ -20,7 +20,7 @@ def test_oracle_json(capsys):
     assert main(["oracle", "paper", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert set(out) == {"optimal_expected_data", "actions", "trajectory"}
-    assert out["optimal_expected_data"] == pytest.approx(130.8009, rel=1e-3)
+    assert out["optimal_expected_data"] == pytest.approx(130.8009, abs=5e-5)
     assert len(out["trajectory"]) == len(out["actions"]) + 1
     assert out["trajectory"][0] == [100.0, 100.0] and out["trajectory"][-1] == [300.0, 400.0]
 

@@ -13,7 +13,7 @@ from conftest import tiny_scenario_dict
 
 def test_paper_conformance_value(paper_world):
     plan = optimal_plan(paper_world)
-    assert plan.expected_data == pytest.approx(130.8009, rel=1e-3)
+    assert plan.expected_data == pytest.approx(130.8009, abs=5e-5)  # the SPEC value, to its printed digits
     assert plan.expected_data == pytest.approx(130.80092633, rel=1e-8)  # regression on our own value
     traj = plan.trajectory
     assert tuple(traj[0]) == (100.0, 100.0) and tuple(traj[-1]) == (300.0, 400.0)
