@@ -237,7 +237,7 @@ def test_resume_of_a_finished_run_rewrites_nothing(sc, tmp_path):
     first = train(sc, "model-aided-dp", 0, 2, CFG, out=out)
     before = _snapshot(out)
     again = train(sc, "model-aided-dp", 0, 2, CFG, out=out, resume=True)
-    assert again.curve == first.curve and again.seconds == pytest.approx(first.seconds, abs=0.5)
+    assert again.curve == first.curve and 0 < again.seconds <= first.seconds  # the run's time, not this call's
     assert _snapshot(out) == before
     # killed between the last checkpoint and result.json: resume writes the missing result only
     (out / "result.json").unlink()

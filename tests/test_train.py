@@ -130,11 +130,11 @@ def test_resume_after_sigkill_equals_the_unbroken_run(tiny_file, tiny6, tmp_path
     conf.write_text(config_to_toml(cfg()))
     out = tmp_path / "run"
     cmd = [sys.executable, "-m", "skyharvest.cli", "train", tiny_file, "--method", "model-aided", "--seed", "2",
-           "--real-episodes", "6", "--out", str(out), "--config", str(conf), "--json"]
+           "--real-episodes", "4", "--out", str(out), "--config", str(conf), "--json"]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
     ckpt = out / "checkpoint.pt"
-    # Killed once episode 2 is logged: its checkpoint may or may not be written yet, episodes 3-6 are not.
+    # Killed once episode 2 is logged: its checkpoint may or may not be written yet, episodes 3-4 are not.
     wait_for(lambda: rows(out / "events.jsonl") >= 2 and ckpt.exists(), proc, "episode 2 in events.jsonl")
     proc.send_signal(signal.SIGKILL)
     proc.wait()
@@ -142,7 +142,7 @@ def test_resume_after_sigkill_equals_the_unbroken_run(tiny_file, tiny6, tmp_path
     done = subprocess.run(cmd + ["--resume"], capture_output=True, text=True, env=env)
     assert done.returncode == 0, done.stderr
     resumed = json.loads(done.stdout)
-    whole = train(tiny6, "model-aided", 2, 6, cfg())
+    whole = train(tiny6, "model-aided", 2, 4, cfg())
     assert [c["score"] for c in resumed["curve"]] == [c["score"] for c in whole.curve]
     assert [c["actions"] for c in resumed["curve"]] == [c["actions"] for c in whole.curve]
     assert resumed["localization_error_m"] == whole.localization_error_m

@@ -139,6 +139,18 @@ def test_sampled_rewards_average_to_the_expected_ones(paper, paper_world):
     assert r.std() > 0
 
 
+def test_masked_reset_restarts_only_the_masked_episodes(tiny, tiny_world):
+    vec = VectorHarvest(tiny_world, 3, penalty=PENALTY)
+    vec.reset()
+    vec.step(np.array([1, 3, 0]))
+    moved_p, moved_b = vec.p.copy(), vec.b.copy()
+    obs = vec.reset(np.array([False, True, False]))
+    start, full = tiny_world.lattice.start_index, tiny_world.battery_half
+    assert vec.p.tolist() == [moved_p[0], start, moved_p[2]] and vec.b.tolist() == [moved_b[0], full, moved_b[2]]
+    np.testing.assert_allclose(obs[1], [*(np.asarray(tiny.uav.start) / tiny.city.size), 1.0])
+    assert (moved_b < full).all() and moved_p[0] != start
+
+
 def test_reward_mode_and_shapes():
     with pytest.raises(ValueError, match="reward"):
         VectorHarvest(None, 1, reward="mean")

@@ -42,7 +42,7 @@ class RunTracker:
             try:
                 if json.loads(line)["real_episodes"] < first_episode:
                     rows.append(line)
-            except (json.JSONDecodeError, KeyError, TypeError):
+            except (ValueError, KeyError, TypeError, RecursionError):  # JSONDecodeError is a ValueError
                 continue
         return rows
 
