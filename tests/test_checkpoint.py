@@ -236,6 +236,9 @@ def test_resume_of_a_finished_run_rewrites_nothing(sc, tmp_path):
     out = tmp_path / "run"
     first = train(sc, "model-aided-dp", 0, 2, CFG, out=out)
     before = _snapshot(out)
+    saved = json.loads(before["result.json"])
+    assert saved["estimated_positions"] == first.estimated_positions  # what the report's Fig. 2 draws
+    assert np.array_equal(np.array(saved["estimated_positions"])[sc.known], sc.nodes_xy[sc.known])
     again = train(sc, "model-aided-dp", 0, 2, CFG, out=out, resume=True)
     assert again.curve == first.curve and 0 < again.seconds <= first.seconds  # the run's time, not this call's
     assert _snapshot(out) == before
@@ -258,7 +261,7 @@ def test_a_measurement_log_with_pickled_objects_never_runs(sc, tmp_path):
     np.savez(path, **{**good, "gain_db": np.array([Evil(marker)], dtype=object)})
     with pytest.raises(LearningError) as exc:
         MeasurementLog.load(path)
-    assert "unreadable" in _one_line(exc) and not marker.exists()
+    assert "unreadable (Object arrays cannot be loaded" in _one_line(exc) and not marker.exists()
 
 
 @pytest.mark.parametrize("name, reader", [("config.toml", "config"), ("city.json", "city"),
@@ -274,3 +277,12 @@ def test_other_inputs_refuse_binary_garbage_in_one_line(tmp_path, name, reader):
         {"config": load_train_config, "city": load_city, "scenario": load}[reader](path)
     _one_line(exc)
     assert not (tmp_path / "pwned").exists()
+
+
+def test_training_settings_errors_name_their_file_and_section():
+    from skyharvest.agents.config import train_config_from_mapping
+
+    for section in ("dqn", "model"):
+        with pytest.raises(SkyharvestError) as exc:
+            train_config_from_mapping({section: {"nope": 1}}, where="config run.toml")
+        assert _one_line(exc).startswith(f"config run.toml: {section}.nope: unknown key")

@@ -41,7 +41,7 @@ def test_report_contents(paper, run):
     assert 0 < r.channel_rmse_db["los"] < 1.0 and 0 < r.channel_rmse_db["nlos"] < 2.0
     assert r.seconds > 0 and r.timings["total"] >= r.seconds
     js = r.to_json()
-    assert {"estimates", "channel_rmse_db", "measurements", "seconds"} <= set(js)
+    assert {"estimates", "channel_rmse_db", "measurements", "seconds", "timings", "channel", "notes"} <= set(js)
     assert set(js["estimates"][0]) >= {"node", "position", "error_m"}
 
 
