@@ -151,6 +151,21 @@ def test_masked_reset_restarts_only_the_masked_episodes(tiny, tiny_world):
     assert (moved_b < full).all() and moved_p[0] != start
 
 
+def test_active_may_be_given_as_zeros_and_ones(tiny_world):
+    """A 0/1 mask means the same as a bool one (~ on an int array would activate every episode), and
+    whole-number float actions the same as ints."""
+    a, b = VectorHarvest(tiny_world, 3, penalty=PENALTY), VectorHarvest(tiny_world, 3, penalty=PENALTY)
+    a.reset(), b.reset()
+    acts = np.array([2, 0, 3])  # left twice from x = 50: the second leaves the map and is overridden
+    for _ in range(2):
+        ra = a.step(acts, np.array([True, False, True]))
+        rb = b.step(acts.astype(float), np.array([1, 0, 1]))
+        for x, y in zip(ra, rb):
+            np.testing.assert_array_equal(x, y)
+    assert ra[4][0] and ra[3][0] != 2  # overridden: the controller flew another action
+    assert a.b[1] == tiny_world.battery_half and ra[1][1] == 0.0
+
+
 def test_reward_mode_and_shapes():
     with pytest.raises(ValueError, match="reward"):
         VectorHarvest(None, 1, reward="mean")
