@@ -5,7 +5,7 @@ BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.installed
 TORCH   := torch==2.13.0
 
-.PHONY: setup llvm demo test bench bench-learn bench-agents bench-sweep bench-suite bench-raytraced study-raytraced bench-all clean
+.PHONY: setup llvm demo test mutate bench bench-learn bench-agents bench-sweep bench-suite bench-raytraced study-raytraced bench-all clean
 
 setup: $(STAMP)
 
@@ -34,6 +34,14 @@ demo: setup
 test: setup
 	$(BIN)/python -m pytest -q
 
+# Mutation testing ([tool.mutmut] in pyproject.toml); hours of CPU for every module: MUTANTS="glob ..." picks
+# mutants by name (e.g. MUTANTS="skyharvest.vector_env*"), results in mutants/ (`mutmut results`).
+MUTANTS ?=
+mutate: setup
+	$(BIN)/python -c "import mutmut" 2>/dev/null || $(BIN)/python -m pip install --quiet "mutmut>=3.8,<4"
+	env -u PYTHONPATH nice -n 10 $(BIN)/mutmut run --max-children 2 $(MUTANTS)
+	$(BIN)/mutmut export-cicd-stats 2>/dev/null || true
+
 bench: setup          # core model: world, DP, env, LoS, scaling (~2 min)
 	$(BIN)/python benchmarks/run_all.py
 
@@ -60,4 +68,4 @@ study-raytraced: setup   # four methods x 10 seeds on the ray-traced paper scena
 bench-all: bench bench-learn bench-agents bench-sweep bench-suite
 
 clean:
-	rm -rf $(VENV) build *.egg-info src/*.egg-info
+	rm -rf $(VENV) build *.egg-info src/*.egg-info mutants

@@ -45,7 +45,6 @@ Mapping of our schedules onto SB3's (documented in the JSON too):
 from __future__ import annotations
 
 import argparse
-import json
 import multiprocessing as mp
 import os
 import platform

@@ -20,7 +20,6 @@ prints a markdown table. Nothing is asserted.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import sys

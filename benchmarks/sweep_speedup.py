@@ -10,7 +10,6 @@ part of the wall time, as a user sees it. Writes ``benchmarks/results/sweep_spee
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import tempfile
