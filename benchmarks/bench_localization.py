@@ -3,7 +3,8 @@
     .venv/bin/python benchmarks/bench_localization.py [--seeds 10] [--flights 5] [--quick] [--no-ablation]
 
 1. Main: for each seed, ``run_pipeline``: 5 real episodes in the true world with a seeded uniformly random
-   safe policy, the channel network learned from the anchors, every unknown node localized. Targets:
+   safe policy, the channel and every unknown node learned jointly (``learn/joint.py``); then the paper's
+   anchors-only recipe on the same logs for comparison. Targets (of the joint default):
    median localization error <= 3 m and worst <= 10 m over all unknown nodes and seeds; channel RMSE
    (docs/model.md section 8: every sample point of the lattice steps x every true node, LoS / NLoS apart)
    <= 0.5 dB LoS and <= 1.0 dB NLoS (checked on the worst seed); learning + localization <= 10 s wall per
@@ -56,8 +57,9 @@ def _row(res) -> dict:
     return {"errors_m": {int(e.node): float(e.error_m) for e in r.estimates},
             "estimates": {int(e.node): [float(v) for v in e.position] for e in r.estimates},
             "rmse_los_db": r.channel_rmse_db["los"], "rmse_nlos_db": r.channel_rmse_db["nlos"],
-            "seconds": float(r.seconds), "learn_s": float(r.timings["learn"]),
-            "localize_s": float(r.timings["localize"]), "measurements": int(r.measurements),
+            "seconds": float(r.seconds), "measurements": int(r.measurements),
+            "uncertainty_m": {int(e.node): float(e.uncertainty_m) for e in r.estimates},
+            "joint_rounds": int(r.channel_info.get("joint", {}).get("rounds", 1)),
             "channel_iterations": int(r.channel_info.get("iterations", 0))}
 
 
@@ -85,8 +87,27 @@ def run_main(sc, world, seeds, flights):
         logs.append(res.log)
         errs = ", ".join(f"{e:.2f}" for e in row["errors_m"].values())
         print(f"  seed {s}: errors [{errs}] m, RMSE LoS {row['rmse_los_db']:.3f} / NLoS {row['rmse_nlos_db']:.3f} dB,"
-              f" learn {row['learn_s']:.2f} s + localize {row['localize_s']:.2f} s", flush=True)
+              f" learn + localize {row['seconds']:.2f} s ({row['joint_rounds']} rounds)", flush=True)
     return rows, logs
+
+
+def run_anchors_only(sc, world, seeds, logs):
+    """The paper's recipe (channel from the anchors only, eq. 18 exactly) on the main run's logs."""
+    from skyharvest.learn.joint import JointConfig
+    from skyharvest.learn.learned_world import LearningConfig, run_pipeline
+
+    cfg = LearningConfig(joint=JointConfig(joint=False))
+    return [_row(run_pipeline(sc, 0, s, log=log, config=cfg, true_world=world)) for s, log in zip(seeds, logs)]
+
+
+def recipe_table(joint: dict, paper: dict) -> str:
+    lines = ["| recipe | median / p90 / worst error [m] | RMSE LoS median / worst [dB] | RMSE NLoS median / worst [dB] |"
+             " learn + localize worst [s] |", "|---|---:|---:|---:|---:|"]
+    for name, s in (("joint (default)", joint), ("anchors only (the paper's)", paper)):
+        lines.append(f"| {name} | {s['median_error_m']:.2f} / {s['p90_error_m']:.2f} / {s['worst_error_m']:.2f} | "
+                     f"{s['rmse_los_db_median']:.3f} / {s['rmse_los_db_worst']:.3f} | "
+                     f"{s['rmse_nlos_db_median']:.3f} / {s['rmse_nlos_db_worst']:.3f} | {s['seconds_worst']:.2f} |")
+    return "\n".join(lines)
 
 
 def main_table(seeds, rows, s: dict) -> str:
@@ -205,6 +226,8 @@ def run_ablation(sc, world, seeds, logs):
         "raw distance input": dataclasses.replace(base, distance_feature="linear"),
         "no roughness prior": dataclasses.replace(base, roughness=0.0),
         "2 initialisations": dataclasses.replace(base, inits=2),
+        "network only (no per-class line; the paper's plain psi)": dataclasses.replace(base, line=False),
+        "no monotonicity / ordering penalties": dataclasses.replace(base, monotone=0.0, ordering=0.0),
     }
     out = {"channel": {}, "localize": {}}
     default_channels = []
@@ -302,6 +325,7 @@ def ablation_tables(ab: dict) -> str:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scenario", default="paper", help="scenario file or builtin name (default paper)")
     ap.add_argument("--seeds", type=int, default=10, help="seeds 0..N-1 (default 10)")
     ap.add_argument("--flights", type=int, default=5, help="flights of the main run (default 5)")
     ap.add_argument("--sweep", type=int, nargs="+", default=[1, 2, 5, 10], help="flight counts of the sweep")
@@ -323,13 +347,16 @@ def main(argv=None) -> int:
 
     t_all = time.perf_counter()
     seeds = list(range(args.seeds))
-    sc = load_scenario("paper")
+    sc = load_scenario(args.scenario)
     world = sc.world()
     print(f"skyharvest {skyharvest.__version__}: {os.cpu_count()} CPUs, numba {numba.get_num_threads()} threads, "
-          f"torch {torch.__version__}; paper scenario, seeds {seeds[0]}..{seeds[-1]}, {args.flights} flights")
-    print("1. main run")
+          f"torch {torch.__version__}; {args.scenario}, seeds {seeds[0]}..{seeds[-1]}, {args.flights} flights")
+    print("1. main run (joint learning)")
     rows, logs = run_main(sc, world, seeds, args.flights)
     summary = _summary(rows)
+    print("1b. the paper's anchors-only recipe on the same logs")
+    paper_rows = run_anchors_only(sc, world, seeds, logs)
+    paper_summary = _summary(paper_rows)
     tmd, ok = targets_table(summary)
     print("2. error against the number of flights")
     sweep = run_sweep(sc, world, seeds, sorted(set(args.sweep)), args.flights, rows)
@@ -340,9 +367,10 @@ def main(argv=None) -> int:
         ablation = run_ablation(sc, world, seeds, logs)
     total = time.perf_counter() - t_all
 
-    md = ["## Localization and channel learning, paper scenario", "",
+    md = [f"## Localization and channel learning, {args.scenario}", "",
           f"{len(seeds)} seeds x {args.flights} random safe flights.", "", tmd, "",
-          main_table(seeds, rows, summary), "", "### Against the number of flights", "", sweep_table(sweep)]
+          main_table(seeds, rows, summary), "", "### Joint learning against the paper's anchors-only recipe", "",
+          recipe_table(summary, paper_summary), "", "### Against the number of flights", "", sweep_table(sweep)]
     if ablation is not None:
         md += ["", f"### Ablation (the {args.flights}-flight logs above)", "", ablation_tables(ablation)]
     md = "\n".join(md)
@@ -354,9 +382,10 @@ def main(argv=None) -> int:
         "machine": {"cpus": os.cpu_count(), "numba_threads": numba.get_num_threads(), "platform": platform.platform(),
                     "python": platform.python_version(), "numpy": np.__version__, "torch": torch.__version__,
                     "load_average": list(os.getloadavg()) if hasattr(os, "getloadavg") else None},
-        "scenario": "paper", "seeds": seeds, "flights": args.flights,
+        "scenario": args.scenario, "seeds": seeds, "flights": args.flights,
         "config": {"channel": dataclasses.asdict(ChannelNetConfig()), "localize": dataclasses.asdict(LocalizeConfig())},
         "targets": TARGETS, "summary": summary, "ok": ok, "per_seed": rows,
+        "anchors_only": {"summary": paper_summary, "per_seed": paper_rows},
         "vs_flights": {str(n): v for n, v in sweep.items()},
         "ablation": ablation, "total_seconds": total, "markdown": md,
         "timing": "wall clock (time.perf_counter); seconds = channel learning + localization, flying and "

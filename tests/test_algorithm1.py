@@ -19,7 +19,9 @@ I, N_TARGET = 5, 7
 def _cfg(**model):
     return TrainConfig.from_dict({
         "dqn": {"hidden": [8], "learning_starts": 8, "batch_size": 8, "updates_per_step": 1, "target_sync": N_TARGET},
-        "model": {"sim_episodes": I, "sim_parallel": 2, **model}})
+        # the paper's fixed I (the adaptive schedule stops at the learned optimum instead), no exploration
+        "model": {"sim_episodes": I, "sim_parallel": 2, "sim_schedule": "fixed", "exploration": "none",
+                  "relabel": model.get("sim_reward") != "sampled", **model}})
 
 
 def _count_syncs(agent):

@@ -60,7 +60,8 @@ def test_linear_distance_feature_is_used_in_training_and_prediction(paper, noise
     ch = train_channel(noise_free_set, SL, SN, cfg)
     d, los, n = noise_free_set.distance, noise_free_set.los, noise_free_set.count
     w = n / np.where(los, SL**2, SN**2)
-    assert ch.feature_mean[0] == pytest.approx(np.average(d, weights=w), rel=1e-9)  # metres, not log10
+    # metres, not log10 (the training cells are pooled in 0.001-decade bins: their mean distance moves ~1e-7)
+    assert ch.feature_mean[0] == pytest.approx(np.average(d, weights=w), rel=1e-6)
     assert ch.info["fit_rmse_db"] < 0.5 and _rmse(ch, paper) < 0.5
 
 
@@ -74,14 +75,18 @@ def test_best_of_several_inits_is_kept(noise_free_set, monkeypatch):
         return iters
 
     monkeypatch.setattr(cn, "_optimise", spy)
-    ch = train_channel(noise_free_set, SL, SN, ChannelNetConfig(inits=3, max_iter=15, seed=4))
+    for seed in range(10):  # a seed whose best initialisation is not the last one trained
+        finals.clear()
+        ch = train_channel(noise_free_set, SL, SN, ChannelNetConfig(inits=3, max_iter=15, seed=seed))
+        if int(np.argmin(finals)) != 2:
+            break
+    assert int(np.argmin(finals)) != 2
     assert len(finals) == 3 and len(set(finals)) == 3
     assert ch.info["objective"] == pytest.approx(min(finals), rel=1e-12)
-    assert int(np.argmin(finals)) != 2  # the best is not simply the last one trained
 
 
 @pytest.mark.parametrize("change", [{"hidden": (20, 10)}, {"activations": ("tanh", "tanh")},
-                                    {"distance_feature": "linear"}])
+                                    {"distance_feature": "linear"}, {"line": False}])
 def test_warm_start_refused_for_another_architecture(noise_free_set, change):
     first = train_channel(noise_free_set, SL, SN, ChannelNetConfig(max_iter=20))
     cfg = ChannelNetConfig(max_iter=20, **{**{"hidden": (60, 30), "activations": ("tanh", "relu")}, **change})
@@ -93,15 +98,17 @@ def test_warm_start_refused_for_another_architecture(noise_free_set, change):
     assert warm.mean_gain_db(d, phi, w).tobytes() == cold.mean_gain_db(d, phi, w).tobytes()
 
 
-def test_warm_start_refused_for_another_class_set(noise_free_set):
+def test_warm_start_across_class_sets(noise_free_set):
+    """Both classes always exist in the network (a class without data follows its prior), so a fit on one
+    class only warm-starts from a two-class fit, and back; at most warm_iter iterations each."""
     first = train_channel(noise_free_set, SL, SN, ChannelNetConfig(max_iter=20))
     keep = noise_free_set.los
     only_los = TrainingSet(noise_free_set.distance[keep], noise_free_set.elevation[keep], keep[keep],
                            noise_free_set.mean[keep], noise_free_set.count[keep], noise_free_set.ss[keep])
-    ch = train_channel(only_los, SL, SN, ChannelNetConfig(max_iter=20), init=first)
-    assert ch.shared_class is True and ch.info["warm_start"] is False
-    warm = train_channel(noise_free_set, SL, SN, ChannelNetConfig(max_iter=20), init=first)
-    assert warm.info["warm_start"] is True and warm.info["iterations"] <= 150
+    ch = train_channel(only_los, SL, SN, ChannelNetConfig(max_iter=20, warm_iter=7), init=first)
+    assert ch.info["warm_start"] is True and ch.info["iterations"] <= 7 and ch.info["nlos_measurements"] == 0
+    warm = train_channel(noise_free_set, SL, SN, ChannelNetConfig(max_iter=20, warm_iter=7), init=ch)
+    assert warm.info["warm_start"] is True and warm.info["iterations"] <= 7
 
 
 @pytest.mark.parametrize("field, value", [("mean", np.nan), ("mean", np.inf), ("distance", 0.0),
@@ -194,7 +201,7 @@ def test_an_empty_scan_grid_is_a_learning_error(tiny, tiny_run):
     lx, ly = tiny.city.size
     walled = City("walled", (lx, ly), np.array([[0.0, 0.0, lx, ly, 30.0]]))  # one building over the whole map
     sc = SimpleNamespace(known=tiny.known, uav=tiny.uav, node_height=tiny.node_height, city=walled,
-                         los_index=tiny.los_index)
+                         los_index=tiny.los_index, uav_city=walled, uav_los_index=tiny.los_index)
     with pytest.raises(LearningError, match="no feasible node position"):
         localize_nodes(log, sc, channel, LocalizeConfig(grid_step=15.0), seed=0)
 

@@ -189,22 +189,25 @@ def test_learning_settings_are_validated():
 
 
 def test_learner_fine_tunes_after_its_first_fit(paper, paper_world):
-    from skyharvest.learn.learned_world import learn_channel
+    from skyharvest.learn.joint import learn_jointly
 
     log = MeasurementLog.for_scenario(paper)
     fly_random_safe(paper_world, log, 1, 7, penalty=paper.penalty)
     warm, cold = WorldLearner(paper, seed=1), WorldLearner(paper, seed=1, config={"warm_start": False})
     warm.update(log)
     cold.update(log)
-    assert not warm.channel.info["warm_start"]  # the first fit is from scratch either way
+    assert not warm.info["fits"][0]["warm_start"]  # the first fit is from scratch either way
     first = warm.channel
     fly_random_safe(paper_world, log, 1, 8, penalty=paper.penalty)
     warm.update(log)
     cold.update(log)
-    assert warm.channel.info["warm_start"] and warm.channel.info["iterations"] <= warm.config.channel.warm_iter
+    assert all(f["warm_start"] and f["iterations"] <= warm.config.channel.warm_iter for f in warm.info["fits"])
+    assert warm.info["fits"][0]["labelled"] == warm.info["labelled"] or len(warm.info["fits"]) > 1
     np.testing.assert_array_equal(warm.channel.feature_mean, first.feature_mean)  # the previous normalisation
-    assert not cold.channel.info["warm_start"]
-    fresh = learn_channel(log, paper, cold.config.channel)
-    np.testing.assert_array_equal(cold.channel.table(100.0, 700.0).values, fresh.table(100.0, 700.0).values)
+    assert not cold.info["fits"][0]["warm_start"]
+    # without warm starts the learned world is a function of (log, seed) alone
+    c = cold.config
+    fresh = learn_jointly(log, paper, c.channel, c.localize, c.joint, c.prior, seed=1)
+    np.testing.assert_array_equal(cold.channel.table(100.0, 700.0).values, fresh.channel.table(100.0, 700.0).values)
     rmse = channel_rmse(paper_world, warm.channel)
     assert rmse["los"] < 0.5 and rmse["nlos"] < 1.0

@@ -68,9 +68,12 @@ def test_standard_dqn_learns_on_the_tiny_scenario(tiny6):
 def test_model_aided_methods_reach_the_optimum_quickly(tiny6):
     dp = train(tiny6, "model-aided-dp", 0, 3, cfg())
     assert dp.curve[-1]["score"] >= 0.95
-    ma = train(tiny6, "model-aided", 0, 4, cfg({"model": {"sim_episodes": 150}}))
-    scores = [c["score"] for c in ma.curve]
-    assert scores[0] < 0.6 and min(scores[1:]) >= 0.95  # the untrained first flight, then near-optimal
+    # the adaptive schedule trains until the greedy flight is near the learned optimum: near-optimal at once
+    ma = train(tiny6, "model-aided", 0, 3, cfg({"model": {"sim_schedule": "adaptive"}}))
+    assert min(c["score"] for c in ma.curve) >= 0.95
+    # the paper's fixed I = 150: the untrained first flight is scored after its 150 simulated episodes
+    fixed = train(tiny6, "model-aided", 0, 4, cfg({"model": {"sim_schedule": "fixed", "sim_episodes": 150}}))
+    assert min(c["score"] for c in fixed.curve[1:]) >= 0.95
 
 
 def test_overridden_steps_store_the_chosen_action_and_the_penalty(tiny6):

@@ -82,7 +82,7 @@ def learn_jointly(log, scenario, channel_config: ChannelNetConfig = ChannelNetCo
     confident = pick(previous or [], set(labelled_before or []))
     starts = {e.node: e.position for e in confident}
     labelled: list[int] | None = None
-    channel, rounds, estimates = init, 0, None
+    channel, rounds, estimates, fits = init, 0, None, []
     while rounds < joint.joint_rounds:
         nodes = [e.node for e in confident]
         if nodes == labelled:
@@ -91,6 +91,8 @@ def learn_jointly(log, scenario, channel_config: ChannelNetConfig = ChannelNetCo
         data = anchors if not confident else concatenate(
             anchors, node_training_set(log, scenario, nodes, [e.position for e in confident]))
         channel = train_channel(data, sl, sn, channel_config, init=channel, prior=prior)
+        fits.append({"labelled": [int(k) for k in nodes], "warm_start": channel.info["warm_start"],
+                     "iterations": channel.info["iterations"]})
         correction = CorrectionPrior.from_data(data, sl, sn, prior)
         new = localizer.run(channel, correction, previous=starts)
         rounds += 1
@@ -101,7 +103,7 @@ def learn_jointly(log, scenario, channel_config: ChannelNetConfig = ChannelNetCo
         starts = {e.node: e.position for e in confident}
         if moved <= joint.joint_tol_m:
             break
-    info = {"rounds": rounds, "labelled": [int(k) for k in labelled], "seconds": time.perf_counter() - t0,
+    info = {"rounds": rounds, "labelled": [int(k) for k in labelled], "fits": fits, "seconds": time.perf_counter() - t0,
             "correction_sd_100m_db": {"los": correction.sd_at(100.0, True), "nlos": correction.sd_at(100.0, False)}}
     return JointFit(channel, estimates, correction, info)
 

@@ -100,6 +100,7 @@ class WorldLearner:
         self.correction: CorrectionPrior | None = None
         self.updates = 0
         self.labelled: list[int] = []  # unknown nodes the channel was last fitted on (joint learning)
+        self.info: dict = {}
         self._grid_los = None  # the scan grid's LoS to measured points, kept across updates (a cache)
 
     @property
@@ -129,6 +130,7 @@ class WorldLearner:
                             labelled_before=self.labelled if warm else None, grid_los=self._grid_los)
         self.channel, self.node_estimates, self.correction = fit.channel, fit.estimates, fit.correction
         self.labelled = list(fit.info["labelled"])
+        self.info = fit.info  # rounds, the nodes each channel fit used, warm starts (not part of the state)
         self.updates += 1
         return self.world()
 
