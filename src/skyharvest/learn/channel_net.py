@@ -103,7 +103,7 @@ class ChannelNetConfig:
     monotone: float = 10.0  # penalty on a gain that grows with distance
     ordering: float = 10.0  # penalty on NLoS above LoS
     line: bool = True  # psi = per-class log-distance line (Gaussian prior) + network residual; False: network only
-    residual: float = 1e-3  # penalty on the residual's size on the collocation points (line = True)
+    residual: float = 1.0  # penalty on the residual's size on the collocation points (line = True)
     bin_decades: float = 0.001  # pool training cells per class into bins of log10(d) this wide; 0: no pooling
     collocation: int = 64  # points per class on which the roughness is measured
     seed: int = 0
@@ -135,6 +135,9 @@ class _Net(torch.nn.Module):
             width = h
         out = torch.nn.Linear(width, 1, dtype=torch.float64)
         _init_linear(out, "linear", generator)
+        if config.line:  # the residual starts at exactly zero: the fit starts from the lines' closed form
+            with torch.no_grad():
+                out.weight.zero_()
         layers.append(out)
         self.body = torch.nn.Sequential(*layers)
         # Per class (row 0 NLoS, 1 LoS): level at 100 m and slope per decade, in normalised target units.
@@ -295,7 +298,7 @@ def train_channel(data: TrainingSet, sigma_los: float, sigma_nlos: float,
     pmean = np.array([[(prior.line(c)[0] - tmean) / tscale, prior.line(c)[1] / tscale] for c in (False, True)])
     psd = np.array([[prior.nlos_gain_100m_sd, prior.nlos_slope_db], [prior.los_gain_100m_sd, prior.los_slope_sd]])
     psd[0, 1] = prior.nlos_slope_sd
-    pprec = 1.0 / (np.square(psd / tscale) * total)
+    pprec = 1.0 / (np.square(psd) * total)
     colloc = _Collocation(xc, torch.from_numpy(dz[1:]), torch.from_numpy(dz[:-1]), torch.from_numpy(dz),
                           torch.from_numpy(pmean), torch.from_numpy(pprec))
     line0 = _line_fit(x.numpy(), y.numpy(), wts * tscale**2, pmean, pprec * total * tscale**2) if config.line else None
