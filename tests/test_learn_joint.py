@@ -140,8 +140,8 @@ def one_anchor(request):
 
 def test_one_anchor_that_only_sees_nlos_localizes_its_nodes(one_anchor):
     """The only anchor never sees the UAV in LoS: the paper's recipe has no LoS curve; the joint learner takes
-    it from the unknown nodes' own measurements. Measured (seeds 0-2, 5 flights): joint worst 7.1 m, LoS RMSE
-    0.9-1.3 dB; anchors only: LoS RMSE 5.0-7.3 dB."""
+    it from the unknown nodes' own measurements. Measured (seeds 0-2, 5 flights): joint worst 6.9 m, LoS RMSE
+    0.18-1.15 dB; anchors only: LoS RMSE 4.6 dB (the prior line)."""
     sc, world = one_anchor
     joint = run_pipeline(sc, 5, 0, true_world=world)
     log = joint.log
@@ -151,8 +151,8 @@ def test_one_anchor_that_only_sees_nlos_localizes_its_nodes(one_anchor):
     node = np.tile([*sc.nodes_xy[anchor], sc.node_height], (len(xy), 1))
     assert not los_reference(sc.city.boxes, node, uav).any()  # truly NLoS at every measurement
     errors = [e.error_m for e in joint.estimates]
-    assert max(errors) < 8.0 and np.median(errors) < 3.0, errors
-    assert joint.report.channel_rmse_db["los"] < 2.0
+    assert max(errors) < 5.0 and np.median(errors) < 2.5, errors
+    assert joint.report.channel_rmse_db["los"] < 1.0
     assert any("no LoS measurement" in n for n in joint.report.notes)
     alone = run_pipeline(sc, 0, 0, log=log, true_world=world, config=LearningConfig(joint=JointConfig(joint=False)))
     assert alone.report.channel_rmse_db["los"] > 4.0  # the prior alone cannot know this city's LoS curve
@@ -160,17 +160,17 @@ def test_one_anchor_that_only_sees_nlos_localizes_its_nodes(one_anchor):
 
 
 def test_joint_fit_on_noise_free_measurements_recovers_channel_and_positions(paper, paper_world):
-    """Measured over flight seeds 0-4 (3 noise-free flights): worst node 1.9 m joint vs 4.0 m anchors-only."""
+    """Measured over flight seeds 0-4 (3 noise-free flights): worst node 0.27 m, channel RMSE <= 0.009 dB."""
     world = World.from_scenario(paper, channel=_NoiseFree(paper.channel), name="noise-free")
     log = MeasurementLog.for_scenario(paper)
     fly_random_safe(world, log, flights=3, seed=0)
     fit = learn_jointly(log, paper, seed=0)
     errors = sorted(math.dist(e.position, paper.nodes_xy[e.node]) for e in fit.estimates)
-    assert errors[-1] < 2.5 and errors[-2] < 0.6, errors
+    assert errors[-1] < 0.5, errors
     from skyharvest.learn.learned_world import channel_rmse
 
     rmse = channel_rmse(paper_world, fit.channel)
-    assert rmse["los"] < 0.3 and rmse["nlos"] < 0.3, rmse
+    assert rmse["los"] < 0.05 and rmse["nlos"] < 0.05, rmse
     assert fit.info["labelled"]  # unknown nodes did join the channel fit
 
 

@@ -49,12 +49,10 @@ def test_noise_free_measurements_recover_channel_and_positions(paper, paper_worl
     np.testing.assert_allclose(log.gain_db, true, atol=1e-9)
     # the network matches the true mean gain on the anchors' links
     assert channel.info["fit_rmse_db"] < 0.05
-    # and the unknown nodes near the anchors are found to under 1 m; u6 (450, 450), 250 m beyond the anchors'
-    # farthest link, depends on the extrapolated channel (flight seeds 0-4: 0.3-4.0 m before the channel
-    # priors of issue 8, 1.1-2.8 m with them; the joint learner: test_learn_joint)
+    # and every unknown node is found to under 1 m (flight seeds 0-4: worst 0.27 m)
     assert [e.node for e in estimates] == list(np.flatnonzero(~paper.known))
     errors = {e.node: math.dist(e.position, paper.nodes_xy[e.node]) for e in estimates}
-    assert max(errors[k] for k in (2, 3, 4)) < 1.0 and errors[5] < 3.0, errors
+    assert max(errors.values()) < 1.0, errors
     for e in estimates:
         assert bool(FeasibleMap(paper.city).feasible(e.position)[0])
 
