@@ -70,11 +70,13 @@ from .pso import PSOConfig, pso
 @dataclass(frozen=True)
 class LocalizeConfig:
     grid_step: float = 10.0  # spacing of the coarse global scan (m); its offset is drawn from the seed
-    n_starts: int = 2  # best well-separated coarse points, each refined and then searched by its own swarm
+    n_starts: int = 4  # best coarse local minima, each zoomed; a swarm refines the best of them
     start_separation: float = 15.0  # minimum distance between two starts (m); starts are distinct local minima
     zoom: tuple[float, ...] = (2.0, 0.5, 0.125)  # local scans around each start, each over +- the previous step
     seed_spread: float = 0.5  # s.d. of the particles around their (zoomed) start (m)
     scan_cap: float | None = 9.0  # robust truncation (sigma^2 units) of the coarse scan's misfit; None: exact
+    scan_flip: float | None = 2.0  # the scan may take the other class at this price (sigma^2 units); None: never
+    robust_zoom: int = 1  # the first zoom levels scored like the scan (the rest, and the swarm, exactly)
     pso: PSOConfig = field(default_factory=lambda: PSOConfig(n_particles=12, iterations=20, patience=8, tol=1e-9))
     table_step: float = 0.05  # ground-distance step of the tabulated channel (m)
     posterior_step: float = 2.0  # step of the local posterior grid around each estimate (m)
@@ -254,17 +256,19 @@ class NodeObjective:
         c = self.candidates_xyz(cands)
         return self.los_index.los(c[:, None, :], self.uav_xyz[None, :, :])
 
-    def values(self, cands, los: np.ndarray | None = None, cap: float | None = None) -> np.ndarray:
+    def values(self, cands, los: np.ndarray | None = None, cap: float | None = None,
+               flip: float | None = None) -> np.ndarray:
         """L*(c) for (C, 2) candidates; ``los`` (C, U) if already known.
 
         ``cap``: robust variant for ranking only, each point's misfit term n (mean - psi)^2 / sigma^2
-        truncated at n * cap (a misclassified measurement then costs at most ``cap`` instead of hundreds).
+        truncated at n * cap (a misclassified measurement then costs at most ``cap`` instead of hundreds),
+        and with ``flip`` at most its cost under the other class plus n * flip.
         """
         c = np.atleast_2d(np.asarray(cands, dtype=float))
         out = np.empty(len(c))
         for s in range(0, len(c), self.chunk):
             part = slice(s, s + self.chunk)
-            out[part] = self._values(c[part], None if los is None else los[part], cap)
+            out[part] = self._values(c[part], None if los is None else los[part], cap, flip)
         self.evaluations += len(c)
         return out
 
@@ -278,31 +282,36 @@ class NodeObjective:
         psi_n, psi_l, logd = self.table.with_log_distance(ground)
         return (self.mean - psi_n, self.mean - psi_l), logd - X0
 
-    def _values(self, c, los, cap):
+    def _values(self, c, los, cap, flip=None):
         if los is None:
             los = self.los(c)
         (r_n, r_l), x = self._residuals(c)
+        log_ratio = self.base_los - self.scatter[1]  # count * log(sigma_LoS^2 / sigma_NLoS^2), LoS points only
+        extra = 0.0
         if self.correction is None:
-            mis_l = self.weight[1] * r_l**2
-            mis_n = self.weight[0] * r_n**2
-            if cap is not None:
-                mis_l, mis_n = np.minimum(mis_l, self.count * cap), np.minimum(mis_n, self.count * cap)
-            return np.where(los, self.base_los + mis_l, self.base_nlos + mis_n).sum(axis=1)
-        total = np.where(los, self.base_los - self.scatter[1], self.base_nlos - self.scatter[0]).sum(axis=1)
-        for z, (mask, r) in enumerate(((~los, r_n), (los, r_l))):
-            coef, occam = self._correction(mask, r, x, z)
-            resid = r - coef[:, 0:1] - coef[:, 1:2] * x
-            mis = self.weight[z] * resid**2
-            if cap is not None:
-                # robust: refit the correction on the points it explains (one reweighting step), so a few
-                # misclassified links near a building edge do not drag it, then truncate as without it
-                coef, occam = self._correction(mask & (mis <= self.count * cap), r, x, z)
-                resid = r - coef[:, 0:1] - coef[:, 1:2] * x
-                mis = np.minimum(self.weight[z] * resid**2, self.count * cap)
-            # the correction's prior cost c' P c completes the marginal: R - t'(S+P)^-1 t = min_c |r - Xc|^2 + c'Pc
-            prior_cost = np.einsum("ci,ij,cj->c", coef, self.correction.precision[z], coef)
-            total += (mask * (mis + self.scatter[z])).sum(axis=1) + prior_cost + occam
-        return total
+            mis = (self.weight[0] * r_n**2, self.weight[1] * r_l**2)
+        else:
+            mis = []
+            for z, (mask, r) in enumerate(((~los, r_n), (los, r_l))):
+                coef, occam = self._correction(mask, r, x, z)
+                m = self.weight[z] * (r - coef[:, 0:1] - coef[:, 1:2] * x) ** 2
+                if cap is not None:
+                    # robust: refit the correction on the points it explains (one reweighting step), so a
+                    # few misclassified links near a building edge do not drag it
+                    coef, occam = self._correction(mask & (m <= self.count * cap), r, x, z)
+                    m = self.weight[z] * (r - coef[:, 0:1] - coef[:, 1:2] * x) ** 2
+                mis.append(m)
+                # the correction's prior cost c'Pc completes the marginal: R - t'(S+P)^-1 t = min_c |r - Xc|^2 + c'Pc
+                extra = extra + np.einsum("ci,ij,cj->c", coef, self.correction.precision[z], coef) + occam
+        # each point's cost under each class: misfit, within-point scatter, and the log-ratio term for LoS
+        cost_n = mis[0] + self.scatter[0]
+        cost_l = mis[1] + self.scatter[1] + log_ratio
+        cost = np.where(los, cost_l, cost_n)
+        if cap is not None:
+            cost = np.minimum(cost, np.where(los, self.scatter[1] + log_ratio, self.scatter[0]) + self.count * cap)
+            if flip is not None:  # the other class at a price: a link a few metres from a shadow edge
+                cost = np.minimum(cost, np.where(los, cost_n, cost_l) + self.count * flip)
+        return cost.sum(axis=1) + extra
 
     def _correction(self, mask, r, x, z: int):
         """Posterior-mean correction (a, b) per candidate for class z, and its Occam term."""
@@ -428,7 +437,7 @@ class Localizer:
         obj = NodeObjective(self.points, self.count[:, col], self.mean[:, col], self.ss[:, col], table,
                             channel.sigma_los, channel.sigma_nlos, self.scenario.uav_los_index, self.altitude,
                             self.node_height, correction, config.chunk)
-        scan = obj.values(self.grid, self.grid_los[:, have], cap=config.scan_cap)
+        scan = obj.values(self.grid, self.grid_los[:, have], cap=config.scan_cap, flip=config.scan_flip)
         minima = local_minima(self.grid, scan, config.grid_step)
         starts = _pick_starts(self.grid, scan, config.n_starts, config.start_separation, minima)
         if previous is not None:  # an extra start: the basin it found before, whatever the scan ranks first
@@ -440,15 +449,13 @@ class Localizer:
         # so it contains it); then one swarm, seeded at the best zoomed start, refines it
         basins = []  # (zoomed point, exact value) per start
         for s in starts:
-            f_s = float(obj.values(s[None])[0])
             half = config.grid_step
-            for step in config.zoom:
+            for level, step in enumerate(config.zoom):
                 local = fmap.grid(step, offset=s, lower=s - half, upper=s + half)
-                lv = obj.values(local)
-                if lv.min() < f_s:
-                    s, f_s = local[int(np.argmin(lv))], float(lv.min())
-                half = step
-            basins.append((s, f_s))
+                robust = level < config.robust_zoom
+                lv = obj.values(local, cap=config.scan_cap if robust else None, flip=config.scan_flip if robust else None)
+                s, half = local[int(np.argmin(lv))], step
+            basins.append((s, float(obj.values(s[None])[0])))
         basins.sort(key=lambda b: b[1])
         s, best_f = basins[0]
         init = s + config.seed_spread * rng.standard_normal((n, 2))
