@@ -22,13 +22,19 @@ What makes it fast and robust (each step measured on the paper scenario, ``bench
   regularly ends a few metres off in a neighbouring cell (or in a far basin). Hence:
   1. coarse global scan: every point of a ``grid_step`` grid (offset drawn from the seed, so the truth
      is not on it by construction) outside the buildings is scored; its LoS matrix to the measurement
-     points is computed once and shared by all unknown nodes. For this ranking only, each measurement's
-     misfit is truncated at ``scan_cap`` sigma^2 (robust to the few misclassified links that a point a
-     few metres from the truth has), which put the right basin first for every node and seed tried;
-  2. the ``n_starts`` best well-separated scan points are each refined by a zoom: local scans of ever
-     finer grids (``zoom`` steps, each over +- the previous step) with the exact L*;
-  3. an independent PSO swarm is seeded at each zoomed start (the start itself plus particles spread
-     around it) and run on the exact L*; the best point seen by any stage is the estimate.
+     points is computed once and shared by all unknown nodes (and, in the agents' loop, kept across
+     flights: ``GridLos``). For this ranking only, the objective is made robust to the links a point a
+     few metres from the truth misclassifies: each measurement's misfit is truncated at ``scan_cap``
+     sigma^2, and it may be taken under the other class at a price of ``scan_flip`` sigma^2 (for the
+     three worst nodes of a suite scenario the true basin moved from rank 11, 7 and none to 3, 3 and 0;
+     with four starts, the suite's 90th-percentile error after 5 random flights went from 18.1 to 12.9 m:
+     30 scenarios x 3 seeds, ``skyharvest scenarios --seed 0``);
+  2. the ``n_starts`` best *local minima* of the scan (one per basin: the best few points of one wide
+     basin are no alternatives) are each refined by a zoom: local scans of ever finer grids (``zoom``
+     steps, each over +- the previous step), the first ``robust_zoom`` scored like the scan, the rest with
+     the exact objective; in the agents' loop a node's previous estimate is one more start;
+  3. one PSO swarm is seeded at the best zoomed start (the start itself plus particles spread around it)
+     and run on the exact objective; the best point seen is the estimate.
 * Candidates stay feasible (inside the map, outside every building): ``FeasibleMap`` clips to the map and
   pushes a candidate that lands inside a building to the nearest face; if that lands in another building,
   the particle keeps its previous (feasible) position.
@@ -44,9 +50,10 @@ log-distance correction of each class out of the likelihood, in closed form per 
 so a candidate is judged with the best correction it can have, minus an Occam charge for needing it.
 With ``correction=None`` (the paper's anchors-only recipe) it is eq. 18 exactly.
 
-Uncertainty: each node's posterior over its position is kept as weighted points (``NodePosterior``):
-the coarse scan's points away from the estimate, weighted by exp(-(L - L_min) / 2T) of their (robust)
-objective, and a fine local grid around the estimate with the exact objective. T >= 1 tempers the
+Uncertainty: each node's posterior over its position is kept as weighted points (``NodePosterior``): a
+fine local grid (exact objective) around the estimate and around every other zoomed start that is not
+negligible, and the coarse scan's points away from all of them (robust objective), weighted by
+exp(-(L - L_min) / 2T). T >= 1 tempers the
 likelihood by the reduced chi-square of the fit at the estimate, so a channel that fits worse than its
 sigmas say widens the posterior instead of making it overconfident. ``uncertainty_m`` is the posterior's
 root-mean-square distance from the estimate; posterior sampling (``posterior``) draws from the points.
