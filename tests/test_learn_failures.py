@@ -2,6 +2,7 @@
 warm-start refusal, non-finite and diverged fits, GainTable clamping; localization's robust scan cap,
 start separation, node subsets and an empty scan grid; PSO's NaN handling and ``tol``."""
 
+import dataclasses
 import math
 from types import SimpleNamespace
 
@@ -46,12 +47,12 @@ def _rmse(ch, paper, ground=np.linspace(0.0, 400.0, 101)):
 
 # ---- channel network ---------------------------------------------------------------------------------
 def test_adam_fits_and_spends_its_epochs(paper, noise_free_set):
-    ch = train_channel(noise_free_set, SL, SN, ChannelNetConfig(optimizer="adam", max_iter=150, roughness=0.0))
+    # line=False: the plain network (the line's closed-form start would fit this data whatever the lr)
+    cfg = ChannelNetConfig(optimizer="adam", max_iter=150, roughness=0.0, line=False)
+    ch = train_channel(noise_free_set, SL, SN, cfg)
     assert ch.info["iterations"] == 150
-    # measured: 0.21 dB after 150 epochs at the default lr 1e-2 (22 dB after 1 epoch, 32 dB at lr 1e-5)
     assert _rmse(ch, paper) < 0.5
-    slow = train_channel(noise_free_set, SL, SN, ChannelNetConfig(optimizer="adam", max_iter=150, roughness=0.0,
-                                                                  lr=1e-5))
+    slow = train_channel(noise_free_set, SL, SN, dataclasses.replace(cfg, lr=1e-5))
     assert _rmse(slow, paper) > 5.0  # lr is honoured
 
 

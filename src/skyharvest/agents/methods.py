@@ -312,7 +312,7 @@ class ModelAidedPlanning(_ModelAided):
         if self._learn_prior(e):  # a prior campaign: fly the optimum of its learned world first
             self.plan = optimal_plan(self.learned_world, self.ctx.safety).actions
             self._plan_exploration()
-        self.info = {"explored": self.explore_plan is not None}
+        self.info = {"explored": self.plan is not None and self.explore_plan is not None}
         if self.plan is None:
             self.ctx.fly_real(lambda o: self.rng.choice(np.flatnonzero(self.ctx.real_env.safe_action_mask())),
                               self._log_step(e))

@@ -17,6 +17,12 @@ curve once their positions are roughly known, so the learner alternates:
 until the confident set stops changing and no estimate moves more than ``tol_m``, or ``rounds``
 localizations are done. ``joint=False`` is the paper's recipe (anchors only, eq. 18 exactly, one round).
 
+When the truth is not in the model class (a ray-traced channel: reflections and diffraction make the NLoS
+gain depend on where a link is, not only on its distance), the labelled data scatter around the learned
+curves by more than the shadowing; localization then weighs each class by its effective spread
+sqrt(sigma^2 + b^2), b estimated from the labelled cells (``residual``, ``misfit_sigma``). For the
+segmented truth b is about 0 and nothing changes; the learned world keeps the known sigmas.
+
 Across real episodes (``WorldLearner``) the previous result seeds the next: its confident nodes join the
 first channel fit, each node's search starts from its previous estimate while that is still where the
 coarse scan points, and the scan grid's LoS to earlier measurement points is kept (``GridLos``). In steady
@@ -33,6 +39,7 @@ from .channel_data import anchor_training_set, concatenate, node_training_set
 from .channel_net import ChannelNetConfig, LearnedChannel, train_channel
 from .localize import GridLos, Localizer, LocalizeConfig, NodeEstimate
 from .priors import ChannelPrior, CorrectionPrior
+from .residual import misfit_sigmas, with_misfit_sigmas
 
 
 @dataclass(frozen=True)
@@ -41,6 +48,7 @@ class JointConfig:
     joint_rounds: int = 3  # localizations at most
     confident_m: float = 5.0  # posterior RMS distance under which an unknown node joins the channel fit
     joint_tol_m: float = 0.5  # stop when no estimate moves more than this (and the confident set is unchanged)
+    misfit_sigma: bool = True  # localize with sigma widened by the labelled data's misfit beyond the shadowing
 
     def __post_init__(self):
         if self.joint_rounds < 1 or self.confident_m < 0 or self.joint_tol_m < 0:
@@ -93,8 +101,11 @@ def learn_jointly(log, scenario, channel_config: ChannelNetConfig = ChannelNetCo
         channel = train_channel(data, sl, sn, channel_config, init=channel, prior=prior)
         fits.append({"labelled": [int(k) for k in nodes], "warm_start": channel.info["warm_start"],
                      "iterations": channel.info["iterations"]})
-        correction = CorrectionPrior.from_data(data, sl, sn, prior)
-        new = localizer.run(channel, correction, previous=starts)
+        if joint.misfit_sigma:
+            fits[-1]["misfit_db"] = misfit_sigmas(data, channel)
+        searched = with_misfit_sigmas(channel, data) if joint.misfit_sigma else channel
+        correction = CorrectionPrior.from_data(data, searched.sigma_los, searched.sigma_nlos, prior)
+        new = localizer.run(searched, correction, previous=starts)
         rounds += 1
         moved = math.inf if estimates is None else max(math.dist(a.position, b.position)
                                                         for a, b in zip(estimates, new))
