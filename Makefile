@@ -5,7 +5,7 @@ BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.installed
 TORCH   := torch==2.13.0
 
-.PHONY: setup llvm demo test mutate bench bench-learn bench-agents bench-sweep bench-suite bench-raytraced study-raytraced bench-all clean
+.PHONY: setup llvm demo test mutate bench bench-learn bench-agents bench-sweep bench-suite bench-generalize bench-raytraced study-raytraced bench-all clean
 
 setup: $(STAMP)
 
@@ -58,6 +58,9 @@ bench-sweep: setup    # 1 vs 2 local workers (~3 min)
 
 bench-suite: setup    # scenario suite: lattice sizes, world-build and DP times over 30 scenarios (~10 s)
 	$(BIN)/python benchmarks/suite_budget.py
+
+bench-generalize: setup  # model-aided planning and DQN on 30 random scenarios x 3 seeds (target <= 45 min)
+	$(BIN)/python benchmarks/generalization.py
 
 bench-raytraced: setup   # ray-traced paper world: cold build, build from the cache (~2 min)
 	$(BIN)/python benchmarks/bench_raytraced.py
