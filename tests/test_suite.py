@@ -1,6 +1,6 @@
 """`skyharvest scenarios`: every written scenario is valid and inside the documented distribution.
 
-The ranges below are the README's table, typed in again on purpose: they are checked against the written
+The ranges below are docs/suite.md's table, typed in again on purpose: they are checked against the written
 files (TOML, city JSON), never against the generator's own constants, so a wrong constant is caught too.
 """
 
