@@ -290,7 +290,7 @@ def _add_scenarios(sub) -> None:
         help="write a suite of N random, valid, diverse scenarios (for generalization benchmarks)",
         description="Draw N random scenarios (generated Manhattan cities and the EURECOM city, 3-12 nodes with "
         "1-3 anchors, some beside tall buildings, round trips, channel parameters across published urban "
-        "ranges; the distribution is in the README) and write DIR/sS_000.toml, DIR/sS_000.city.json, ... and "
+        "ranges; the distribution is in docs/suite.md) and write DIR/sS_000.toml, DIR/sS_000.city.json, ... and "
         "DIR/suite.json (files, drawn parameters, tags). Same seed, byte-identical files; scenario i does "
         "not depend on N. Existing files are never overwritten without --force.",
     )
