@@ -32,7 +32,8 @@ Distribution of one scenario (uniform on the grid shown):
 | tx power, noise | 20 dBm, -80 dBm (the paper's) |
 
 NLoS is never above LoS (alpha_NLoS >= alpha_LoS, beta_NLoS <= beta_LoS) and never less noisy. The
-channel ranges, their sources and the measured lattice sizes and world-build times are in docs/suite.md. Tags in suite.json: ``generated`` | ``eurecom``, ``one-anchor``,
+channel ranges, their sources and the measured lattice sizes and world-build times are in docs/suite.md.
+Tags in suite.json: ``generated`` | ``eurecom``, ``one-anchor``,
 ``anchor-beside-tall-building``, ``round-trip``, ``long-mission`` (battery >= 30), ``many-nodes``
 (K >= 9), ``large-city`` (a side >= 800 m).
 """
