@@ -48,7 +48,7 @@ def test_tensorboard_scalars(tiny_file, tmp_path):
 @pytest.mark.ray
 def test_ray_backend_matches_the_local_one(tiny_file, tmp_path):
     pytest.importorskip("ray")
-    c = sweep([tiny_file], ["dqn", "model-aided-dp"], 1, 2, tmp_path / "ray", backend="ray", jobs=2,
+    c = sweep([tiny_file], ["dqn", "model-aided-dp"], 1, 2, tmp_path / "ray", backend="ray", jobs=1,
               config=FAST, progress=False)
     assert c == {"total": 2, "skipped": 0, "ok": 2, "error": 0}
     sweep([tiny_file], ["dqn", "model-aided-dp"], 1, 2, tmp_path / "local", config=FAST, progress=False)

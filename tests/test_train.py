@@ -19,7 +19,7 @@ from conftest import write_tiny
 from waiting import rows, wait_for
 
 SMALL = {"dqn": {"hidden": [32, 32], "learning_starts": 32, "batch_size": 32, "updates_per_step": 2},
-         "model": {"sim_episodes": 20, "sim_parallel": 8},
+         "model": {"sim_episodes": 20, "sim_parallel": 8, "sim_max_episodes": 64},
          "learning": {"max_iter": 100, "warm_iter": 30, "grid_step": 10.0}}
 
 
@@ -69,7 +69,7 @@ def test_model_aided_methods_reach_the_optimum_quickly(tiny6):
     dp = train(tiny6, "model-aided-dp", 0, 3, cfg())
     assert dp.curve[-1]["score"] >= 0.95
     # the adaptive schedule trains until the greedy flight is near the learned optimum: near-optimal at once
-    ma = train(tiny6, "model-aided", 0, 3, cfg({"model": {"sim_schedule": "adaptive"}}))
+    ma = train(tiny6, "model-aided", 0, 3, cfg({"model": {"sim_schedule": "adaptive", "sim_max_episodes": 2400}}))
     assert min(c["score"] for c in ma.curve) >= 0.95
     # the paper's fixed I = 150: the untrained first flight is scored after its 150 simulated episodes
     fixed = train(tiny6, "model-aided", 0, 4, cfg({"model": {"sim_schedule": "fixed", "sim_episodes": 150}}))
