@@ -5,7 +5,7 @@ BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.installed
 TORCH   := torch==2.13.0
 
-.PHONY: setup demo test bench bench-learn bench-agents bench-sweep bench-all clean
+.PHONY: setup demo test bench bench-learn bench-agents bench-map bench-sweep bench-all clean
 
 setup: $(STAMP)
 
@@ -32,10 +32,13 @@ bench-agents: setup   # real episodes to 95 %, 10 seeds (~25 min), and our DQN v
 	$(BIN)/python benchmarks/sample_efficiency.py
 	$(BIN)/python benchmarks/bench_dqn_sb3.py
 
+bench-map: setup      # map-based DQN vs standard DQN (10 seeds each), its speed, memory and ablation (long; --from DIR reuses a reproduce run)
+	$(BIN)/python benchmarks/bench_map_dqn.py $(BENCH_MAP_ARGS)
+
 bench-sweep: setup    # 1 vs 2 local workers (~3 min)
 	$(BIN)/python benchmarks/sweep_speedup.py
 
-bench-all: bench bench-learn bench-agents bench-sweep
+bench-all: bench bench-learn bench-agents bench-map bench-sweep
 
 clean:
 	rm -rf $(VENV) build *.egg-info src/*.egg-info

@@ -19,6 +19,8 @@ from skyharvest.scenario import load_scenario
 from conftest import write_tiny
 
 SMALL = {"dqn": {"hidden": [32, 32], "learning_starts": 32, "batch_size": 32, "updates_per_step": 2},
+         "map_dqn": {"hidden": [32, 32], "local_size": 3, "global_scaling": 1, "conv_layers": 1, "conv_kernels": 4,
+                     "learning_starts": 16, "batch_size": 16},
          "model": {"sim_episodes": 20, "sim_parallel": 8},
          "learning": {"max_iter": 100, "warm_iter": 30, "grid_step": 10.0}}
 
@@ -101,7 +103,7 @@ def test_overridden_steps_store_the_chosen_action_and_the_penalty(tiny6):
             assert rewards[k] == pytest.approx(data)
 
 
-@pytest.mark.parametrize("method", ["model-aided", "dqn"])
+@pytest.mark.parametrize("method", ["model-aided", "dqn", "map-dqn"])
 def test_same_seed_same_curve(tiny6, method):
     a = train(tiny6, method, 3, 3, cfg())
     b = train(tiny6, method, 3, 3, cfg())

@@ -209,7 +209,9 @@ def _add_train(sub) -> None:
     )
     p.add_argument("scenario", help="scenario TOML file, or a builtin scenario name (paper)")
     p.add_argument("--method", required=True, choices=METHODS, help="model-aided: Algorithm 1; dqn: standard "
-                   "DQN; map-dqn: DQN with the true radio map; model-aided-dp: DP on the learned world")
+                   "DQN (one-hot state); dqn-raw: standard DQN (raw state, the paper's); map-dqn: map-based DDQN "
+                   "with the true radio map (Bayerlein et al. 2020); map-dqn-mlp: radio-map crops + MLP; "
+                   "model-aided-dp: DP on the learned world")
     p.add_argument("--seed", type=int, default=0, help="random seed (same seed, same result)")
     p.add_argument("--real-episodes", type=int, required=True, metavar="E", help="real-world episodes to fly")
     p.add_argument("--out", metavar="DIR", help="run directory: checkpoint.pt, result.json, final.png")

@@ -20,6 +20,41 @@ class DQNConfig:
     learning_starts: int = 256  # transitions in the buffers before the first gradient step
     grad_clip: float = 10.0
     double_dqn: bool = False  # the paper's DQN; True uses the online net to pick the bootstrap action
+    tau: float = 0.0  # 0: hard target sync every target_sync episodes; > 0: soft update after each gradient step
+    exploration: str = "epsilon"  # epsilon (greedy, the schedule above) | softmax (Boltzmann, `temperature`)
+    temperature: float = 0.1  # softmax exploration: P(a) ~ exp(Q(s, a) / temperature)
+    amsgrad: bool = False
+
+
+@dataclass(frozen=True)
+class MapDQNConfig(DQNConfig):
+    """The map-based agent (Bayerlein et al. 2020): its map, its network and its DDQN settings.
+
+    Their published values where they fit our MDP; departures (README, "map-based DQN") are marked.
+    """
+
+    layers: tuple[str, ...] = ("nfz", "buildings", "start", "end", "radio")  # agents/map_obs.py LAYERS
+    local_map: bool = True
+    local_size: int = 9  # departure: theirs 17 cells of 10 m; ours 9 cells of `step` (450 m on the paper map)
+    global_map: bool = True
+    global_scaling: int = 3  # g: average pooling in g x g blocks
+    conv_layers: int = 2
+    conv_kernels: int = 16
+    conv_kernel_size: int = 3  # departure: theirs 5; our maps are 9-11 cells wide
+    hidden: tuple[int, ...] = (256, 256, 256)
+    lr: float = 1e-3  # departure: theirs 3e-5 for ~1e6 steps; ours learns in ~1e4 (3e-5 measured: plateau at 0.89)
+    gamma: float = 0.95
+    batch_size: int = 128
+    buffer_size: int = 50_000
+    updates_per_step: int = 1
+    learning_starts: int = 128  # departure: they pre-fill half the replay memory (25,000 random steps)
+    grad_clip: float = 0.0  # 0: none (theirs)
+    double_dqn: bool = True
+    tau: float = 0.005
+    exploration: str = "softmax"
+    temperature: float = 0.1
+    amsgrad: bool = True
+    deployed: str = "target"  # network whose greedy policy is flown and scored: target (theirs saves it) | online
 
 
 @dataclass(frozen=True)
@@ -33,6 +68,7 @@ class ModelAidedConfig:
 @dataclass(frozen=True)
 class TrainConfig:
     dqn: DQNConfig = field(default_factory=DQNConfig)
+    map_dqn: MapDQNConfig = field(default_factory=MapDQNConfig)  # method map-dqn (map-dqn-mlp uses dqn)
     model: ModelAidedConfig = field(default_factory=ModelAidedConfig)
     obs_encoding: str = "onehot-battery"  # raw | onehot | onehot-battery (agents/features.py)
     learning: dict = field(default_factory=dict)  # WorldLearner settings (learn/), defaults when empty
@@ -44,14 +80,18 @@ class TrainConfig:
 
     def validate(self) -> None:
         """Refuse settings no run could use; raises ValueError naming the key."""
-        d, m = self.dqn, self.model
-        checks = [
-            (all(h >= 1 for h in d.hidden), "dqn.hidden: every layer needs >= 1 unit"),
-            (d.lr > 0, "dqn.lr: must be > 0"), (0 <= d.gamma <= 1, "dqn.gamma: must be in [0, 1]"),
-            (d.batch_size >= 1, "dqn.batch_size: must be >= 1"), (d.buffer_size >= 1, "dqn.buffer_size: must be >= 1"),
-            (d.target_sync >= 1, "dqn.target_sync: must be >= 1"),
-            (0 <= d.eps_final <= d.eps_start <= 1, "dqn: needs 0 <= eps_final <= eps_start <= 1"),
-            (d.kappa >= 0, "dqn.kappa: must be >= 0"), (d.updates_per_step >= 0, "dqn.updates_per_step: must be >= 0"),
+        from .map_obs import LAYERS
+
+        m, g = self.model, self.map_dqn
+        checks = _dqn_checks(self.dqn, "dqn") + _dqn_checks(g, "map_dqn") + [
+            (len(g.layers) >= 1 and set(g.layers) <= set(LAYERS) and len(set(g.layers)) == len(g.layers),
+             f"map_dqn.layers: distinct names from {', '.join(LAYERS)}"),
+            (g.local_map or g.global_map, "map_dqn: needs local_map or global_map"),
+            (g.local_size >= 1 and g.local_size % 2 == 1, "map_dqn.local_size: must be odd and >= 1"),
+            (g.global_scaling >= 1 and g.global_scaling % 2 == 1, "map_dqn.global_scaling: must be odd and >= 1"),
+            (g.deployed in ("online", "target"), "map_dqn.deployed: must be online or target"),
+            (g.conv_layers >= 0 and g.conv_kernels >= 1 and g.conv_kernel_size >= 1,
+             "map_dqn: needs conv_layers >= 0, conv_kernels >= 1, conv_kernel_size >= 1"),
             (m.sim_episodes >= 0, "model.sim_episodes: must be >= 0"), (m.sim_parallel >= 1, "model.sim_parallel: must be >= 1"),
             (m.sim_reward in ("expected", "sampled"), "model.sim_reward: must be expected or sampled"),
             (m.first_flight in ("greedy", "random-safe"), "model.first_flight: must be greedy or random-safe"),
@@ -66,11 +106,29 @@ class TrainConfig:
     @classmethod
     def from_dict(cls, d: dict) -> "TrainConfig":
         d = dict(d)
-        dqn = DQNConfig(**{k: tuple(v) if k == "hidden" else v for k, v in d.pop("dqn", {}).items()})
+        tup = lambda sec: {k: tuple(v) if isinstance(v, list) else v for k, v in sec.items()}  # noqa: E731
+        dqn = DQNConfig(**tup(d.pop("dqn", {})))
+        map_dqn = MapDQNConfig(**tup(d.pop("map_dqn", {})))
         model = ModelAidedConfig(**d.pop("model", {}))
         d["learning"] = dict(d.get("learning", {}))
         names = {f.name for f in fields(cls)}
-        return cls(dqn=dqn, model=model, **{k: v for k, v in d.items() if k in names})
+        return cls(dqn=dqn, map_dqn=map_dqn, model=model, **{k: v for k, v in d.items() if k in names})
+
+
+def _dqn_checks(d: DQNConfig, where: str) -> list[tuple[bool, str]]:
+    return [
+        (all(h >= 1 for h in d.hidden), f"{where}.hidden: every layer needs >= 1 unit"),
+        (d.lr > 0, f"{where}.lr: must be > 0"), (0 <= d.gamma <= 1, f"{where}.gamma: must be in [0, 1]"),
+        (d.batch_size >= 1, f"{where}.batch_size: must be >= 1"),
+        (d.buffer_size >= 1, f"{where}.buffer_size: must be >= 1"),
+        (d.target_sync >= 1, f"{where}.target_sync: must be >= 1"),
+        (0 <= d.eps_final <= d.eps_start <= 1, f"{where}: needs 0 <= eps_final <= eps_start <= 1"),
+        (d.kappa >= 0, f"{where}.kappa: must be >= 0"),
+        (d.updates_per_step >= 0, f"{where}.updates_per_step: must be >= 0"),
+        (0 <= d.tau <= 1, f"{where}.tau: must be in [0, 1]"),
+        (d.exploration in ("epsilon", "softmax"), f"{where}.exploration: must be epsilon or softmax"),
+        (d.temperature > 0, f"{where}.temperature: must be > 0"),
+    ]
 
 
 def _check_section(cls, values: dict, where: str) -> dict:
@@ -86,9 +144,11 @@ def _check_section(cls, values: dict, where: str) -> dict:
             raise SkyharvestError(f"{where}.{k}: unknown key (known: {', '.join(known)})")
         f = known[k]
         default = f.default if f.default is not MISSING else f.default_factory()
+        elem = type(default[0]) if isinstance(default, tuple) and default else int
         ok = (isinstance(v, bool) == isinstance(default, bool)) and (
             isinstance(v, type(default)) or (isinstance(default, float) and isinstance(v, int))
-            or (isinstance(default, tuple) and isinstance(v, list) and all(isinstance(x, int) for x in v))
+            or (isinstance(default, tuple) and isinstance(v, list)
+                and all(isinstance(x, elem) and not isinstance(x, bool) for x in v))
             or (isinstance(default, dict) and isinstance(v, dict)) or (default is None and isinstance(v, (int, float))))
         if not ok:
             raise SkyharvestError(f"{where}.{k}: must be {type(default).__name__} (got {v!r})")
@@ -101,13 +161,14 @@ def train_config_from_mapping(data: dict, where: str = "config") -> TrainConfig:
 
     data = dict(data)
     dqn = DQNConfig(**_check_section(DQNConfig, data.pop("dqn", {}), f"{where}: dqn"))
+    map_dqn = MapDQNConfig(**_check_section(MapDQNConfig, data.pop("map_dqn", {}), f"{where}: map_dqn"))
     model = ModelAidedConfig(**_check_section(ModelAidedConfig, data.pop("model", {}), f"{where}: model"))
     learning = data.pop("learning", {})
     if not isinstance(learning, dict):
         raise SkyharvestError(f"{where}: learning: must be a table")
     top = _check_section(TrainConfig, data, where) if data else {}
     try:
-        cfg = TrainConfig(dqn=dqn, model=model, learning=dict(learning), **top)
+        cfg = TrainConfig(dqn=dqn, map_dqn=map_dqn, model=model, learning=dict(learning), **top)
         cfg.validate()
     except (TypeError, ValueError) as exc:
         raise SkyharvestError(f"{where}: {exc}") from None
@@ -115,7 +176,7 @@ def train_config_from_mapping(data: dict, where: str = "config") -> TrainConfig:
 
 
 def load_train_config(path) -> TrainConfig:
-    """A TOML file of training settings (sections dqn, model, learning), or the defaults for None."""
+    """A TOML file of training settings (sections dqn, map_dqn, model, learning), or the defaults for None."""
     import tomllib
     from pathlib import Path
 
@@ -145,10 +206,10 @@ def config_to_toml(cfg: TrainConfig) -> str:
     lines = ["# skyharvest training settings (every key optional; defaults shown)"]
     for f in fields(cfg):
         v = getattr(cfg, f.name)
-        if f.name in ("dqn", "model", "learning"):
+        if f.name in ("dqn", "map_dqn", "model", "learning"):
             continue
         lines.append(f"# {f.name} = <scenario's [safety] penalty>" if v is None else f"{f.name} = {val(v)}")
-    for section in ("dqn", "model"):
+    for section in ("dqn", "map_dqn", "model"):
         lines.append(f"\n[{section}]")
         sub = getattr(cfg, section)
         lines += [f"{f.name} = {val(getattr(sub, f.name))}" for f in fields(sub)]

@@ -3,8 +3,12 @@
 - ``model-aided``: Algorithm 1 of the paper — a real flight, learn the world from the measurement log
   (channel network + PSO localization), then simulated epsilon-greedy episodes in the learned world,
   training on samples from the real and simulated buffers together.
-- ``dqn``: the standard DQN baseline (paper section III), trained only by real episodes.
-- ``map-dqn``: the same, with the true mixed radio map in the observation (perfect knowledge).
+- ``dqn``: the standard DQN baseline (paper section III), trained only by real episodes, on our one-hot
+  encoding of the state (``obs_encoding``): the strong baseline.
+- ``dqn-raw``: the same on the raw state (x / Lx, y / Ly, b / b_max): the paper-faithful baseline.
+- ``map-dqn``: the map-based baseline as the paper compares it (Bayerlein et al. 2020): double DQN with
+  conv layers on UAV-centred global and local maps holding the true mixed radio map (perfect knowledge).
+- ``map-dqn-mlp``: ablation — the one-hot state plus crops of the radio map, fed to the DQN's MLP.
 - ``model-aided-dp``: beyond the paper — after each real flight, plan the exact optimum of the learned
   world by dynamic programming and fly it next.
 
@@ -17,6 +21,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import torch
 
 from ..env import DataHarvestEnv
 from ..errors import SkyharvestError
@@ -24,15 +29,17 @@ from ..planner import optimal_plan
 from ..safety import SafetyController
 from ..vector_env import VectorHarvest
 from .buffers import ReplayBuffer
-from .config import TrainConfig
+from .cnn import MapQNetwork
+from .config import DQNConfig, TrainConfig
 from .dqn import DQNAgent
 from .evaluate import greedy_rollout
 from .features import ObsEncoder
 from .map_features import MapObsEncoder
+from .map_obs import MapObservation, known_city
 from .schedules import epsilon
 from .simulate import train_in_world, update_from
 
-METHODS = ("model-aided", "dqn", "map-dqn", "model-aided-dp")
+METHODS = ("model-aided", "dqn", "dqn-raw", "map-dqn", "map-dqn-mlp", "model-aided-dp")
 OBS_DIM = 3  # the environment's observation [x/Lx, y/Ly, b/b_max]
 
 
@@ -69,11 +76,11 @@ class RunContext:
 class _DQNMethod:
     """The shared part of every DQN-based method: an agent, an encoder and the real buffer B."""
 
-    def __init__(self, ctx: RunContext, encoder):
+    def __init__(self, ctx: RunContext, encoder, dqn: DQNConfig | None = None, network=None):
         self.ctx = ctx
         self.encoder = encoder
-        d = ctx.cfg.dqn
-        self.agent = DQNAgent(encoder.dim, d, ctx.seed)
+        d = dqn or ctx.cfg.dqn
+        self.agent = DQNAgent(encoder.dim, d, ctx.seed, network=network)
         self.real_buffer = ReplayBuffer(d.buffer_size, OBS_DIM)  # raw observations, encoded when sampled
         self.t = 0  # episodes so far (real and simulated), as in Algorithm 1
 
@@ -88,7 +95,7 @@ class _DQNMethod:
 
     def _tick(self) -> None:
         self.t += 1
-        if self.t % self.agent.cfg.target_sync == 0:
+        if self.agent.cfg.tau == 0 and self.t % self.agent.cfg.target_sync == 0:
             self.agent.sync_target()
 
     def localization_error(self):
@@ -107,11 +114,15 @@ class _DQNMethod:
 
 
 class StandardDQN(_DQNMethod):
-    """Trained only by real episodes: epsilon-greedy flights, gradient steps on B after every step."""
+    """Trained only by real episodes: exploring flights, gradient steps on B after every step.
 
-    def __init__(self, ctx: RunContext, map_based: bool = False):
-        base = ObsEncoder(ctx.world, ctx.cfg.obs_encoding)
-        super().__init__(ctx, MapObsEncoder(ctx.world, base) if map_based else base)
+    ``encoding`` overrides the config's ``obs_encoding`` (``dqn-raw``); ``map_crops`` appends the radio
+    map crops of ``map_features`` (``map-dqn-mlp``).
+    """
+
+    def __init__(self, ctx: RunContext, encoding: str | None = None, map_crops: bool = False):
+        base = ObsEncoder(ctx.world, encoding or ctx.cfg.obs_encoding)
+        super().__init__(ctx, MapObsEncoder(ctx.world, base) if map_crops else base)
 
     def real_episode(self, e: int) -> None:
         cfg, agent = self.agent.cfg, self.agent
@@ -129,6 +140,34 @@ class StandardDQN(_DQNMethod):
 
     def evaluation_actions(self) -> list[int]:
         return self.greedy_chosen()
+
+
+class MapDQN(StandardDQN):
+    """Bayerlein et al. 2020 on our MDP: DDQN, soft target updates, softmax exploration, map CNN.
+
+    Its settings are ``cfg.map_dqn``; its maps are built once from the true world (perfect knowledge)
+    and the city map the UAV is given (``known_city``).
+    """
+
+    def __init__(self, ctx: RunContext):
+        m = ctx.cfg.map_dqn
+        maps = MapObservation(ctx.world, known_city(ctx.scenario), m.layers, m.local_size, m.global_scaling)
+        local = torch.from_numpy(maps.local) if m.local_map else None  # one tensor, shared by both nets
+        glob = torch.from_numpy(maps.global_) if m.global_map else None
+        net = lambda: MapQNetwork(local, glob, n_scalars=1, conv_layers=m.conv_layers,  # noqa: E731
+                                  conv_kernels=m.conv_kernels, kernel_size=m.conv_kernel_size, hidden=m.hidden)
+        _DQNMethod.__init__(self, ctx, maps, m, net)
+
+    def evaluation_actions(self) -> list[int]:
+        if self.agent.cfg.deployed == "online":
+            return self.greedy_chosen()
+        target = self.agent.q_target
+
+        def policy(o):
+            with torch.no_grad():
+                return target(torch.as_tensor(self.encoder(o))).argmax(dim=-1).numpy()
+
+        return greedy_rollout(policy, self.ctx.world, self.ctx.safety)
 
 
 class _ModelAided:
@@ -256,8 +295,12 @@ def make_method(name: str, ctx: RunContext):
         return ModelAidedDQN(ctx)
     if name == "dqn":
         return StandardDQN(ctx)
+    if name == "dqn-raw":
+        return StandardDQN(ctx, encoding="raw")
     if name == "map-dqn":
-        return StandardDQN(ctx, map_based=True)
+        return MapDQN(ctx)
+    if name == "map-dqn-mlp":
+        return StandardDQN(ctx, map_crops=True)
     if name == "model-aided-dp":
         return ModelAidedPlanning(ctx)
     raise SkyharvestError(f"unknown method {name!r} (choose from {', '.join(METHODS)})")

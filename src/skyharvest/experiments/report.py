@@ -15,14 +15,19 @@ import numpy as np
 from .._io import atomic_write_text
 from ..errors import SkyharvestError
 
+# The baselines say what they are: "paper's baseline" is the comparison as the paper makes it (its
+# standard DQN on the raw state; its map-based DQN after Bayerlein et al. 2020), "strong baseline" is ours.
 METHOD_LABELS = {
     "model-aided": "model-aided DQN (Alg. 1)",
     "model-aided-dp": "model-aided planning (DP on learned world)",
-    "dqn": "standard DQN",
-    "map-dqn": "map-based DQN (perfect knowledge)",
+    "map-dqn": "map-based DQN, Bayerlein et al. 2020 (perfect knowledge; paper's baseline)",
+    "map-dqn-mlp": "map-based DQN, radio-map crops + MLP (ablation)",
+    "dqn": "standard DQN, one-hot state (strong baseline)",
+    "dqn-raw": "standard DQN, raw state (paper's baseline)",
 }
-METHOD_COLORS = {"model-aided": "tab:red", "model-aided-dp": "tab:purple", "dqn": "tab:blue", "map-dqn": "tab:green"}
-METHOD_ORDER = ["model-aided", "model-aided-dp", "map-dqn", "dqn"]
+METHOD_COLORS = {"model-aided": "tab:red", "model-aided-dp": "tab:purple", "dqn": "tab:blue", "map-dqn": "tab:green",
+                 "dqn-raw": "tab:cyan", "map-dqn-mlp": "tab:olive"}
+METHOD_ORDER = ["model-aided", "model-aided-dp", "map-dqn", "map-dqn-mlp", "dqn", "dqn-raw"]
 
 
 def load_runs(sweep_dir: str | Path) -> list[dict]:

@@ -1,4 +1,8 @@
-"""The paper's comparison in one command: four methods, many seeds, then the report."""
+"""The paper's comparison in one command: the methods and baselines, many seeds, then the report.
+
+The baselines come as the paper makes them (``map-dqn``: Bayerlein et al. 2020's map-based agent;
+``dqn-raw``: standard DQN on the raw state) and as our strong one (``dqn``: one-hot state).
+"""
 
 from __future__ import annotations
 
@@ -7,12 +11,14 @@ from pathlib import Path
 from .report import make_report
 from .sweep import sweep
 
-METHODS = ["model-aided", "model-aided-dp", "map-dqn", "dqn"]
+METHODS = ["model-aided", "model-aided-dp", "map-dqn", "dqn", "dqn-raw"]
 
 # Real episodes per method: enough for the baselines to converge on the paper scenario (measured), and
 # the model-aided methods' full budget.
-FULL = {"seeds": 10, "real_episodes": {"model-aided": 20, "model-aided-dp": 20, "map-dqn": 300, "dqn": 300}}
-QUICK = {"seeds": 3, "real_episodes": {"model-aided": 5, "model-aided-dp": 5, "map-dqn": 150, "dqn": 150}}
+FULL = {"seeds": 10, "real_episodes": {"model-aided": 20, "model-aided-dp": 20, "map-dqn": 300, "dqn": 300,
+                                        "dqn-raw": 300}}
+QUICK = {"seeds": 3, "real_episodes": {"model-aided": 5, "model-aided-dp": 5, "map-dqn": 150, "dqn": 150,
+                                       "dqn-raw": 150}}
 
 
 def reproduce(out: str | Path, quick: bool = False, jobs: int = 2, backend: str = "local",

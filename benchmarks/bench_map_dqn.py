@@ -1,0 +1,266 @@
+"""The map-based baseline (Bayerlein et al. 2020 on our lattice) against standard DQN (issue 9 targets).
+
+    .venv/bin/python benchmarks/bench_map_dqn.py [--from DIR] [--seeds 10] [--jobs 2]
+        [--ablation-seeds 5] [--ablation-episodes 200] [--tuning DIR ...] [--skip solo,speed,ablation]
+
+1. Sample efficiency, paper scenario: real episodes to 95 % of the optimum (median over seeds) for
+   ``map-dqn``, ``dqn`` (one-hot state) and ``dqn-raw`` (raw state), read from a ``skyharvest reproduce``
+   or sweep directory (``--from``), else swept here (300 real episodes, ``--seeds`` seeds) into
+   ``benchmarks/results/map_dqn_sweep`` (resumable). Targets: map-dqn median <= 0.7 x dqn median;
+   map-dqn final score >= 0.98 (median).
+2. Speed: gradient steps per second of the map agent (and of the MLP DQN for reference) on a replay
+   buffer filled by 100 real episodes of the untrained agent's exploration, one torch thread, best of 3;
+   wall and process CPU time (the machine is shared: CPU time is the less load-dependent number).
+3. Solo run: one 300-real-episode map-dqn run (seed 0) in a fresh subprocess: wall and CPU seconds and
+   peak resident memory (``resource.getrusage(RUSAGE_SELF).ru_maxrss``). Targets: <= 3 min, <= 2 GB.
+4. Ablation: which parts make the map agent learn (global vs local map, which layers), each variant a
+   sweep of ``--ablation-seeds`` seeds x ``--ablation-episodes`` real episodes into
+   ``benchmarks/results/map_dqn_ablation/<variant>`` (resumable).
+5. ``--tuning DIR ...``: summarise tuning sweeps (each a map-dqn sweep with its own config) as a log of
+   what was tried: the config keys that differ from the defaults, real episodes to 95 % per seed.
+
+Writes ``benchmarks/results/map_dqn.json`` atomically and prints markdown tables. Nothing is asserted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import time
+from datetime import datetime, timezone
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+RESULTS = HERE / "results"
+METHODS = ("map-dqn", "dqn", "dqn-raw")
+
+# Ablation variants: overrides of the [map_dqn] settings.
+ABLATION = {
+    "default": {},
+    "local-only": {"global_map": False},
+    "global-only": {"local_map": False},
+    "radio-only": {"layers": ["radio"]},
+    "no-radio": {"layers": ["nfz", "buildings", "start", "end"]},
+    "no-buildings": {"layers": ["nfz", "start", "end", "radio"]},
+    "with-heights": {"layers": ["nfz", "buildings", "heights", "start", "end", "radio"]},
+}
+
+
+def _machine() -> dict:
+    import skyharvest
+
+    return {"cpus": os.cpu_count(), "platform": platform.platform(), "python": sys.version.split()[0],
+            "skyharvest": skyharvest.__version__, "load_average": list(os.getloadavg())}
+
+
+def summarise_runs(runs: list[dict]) -> dict:
+    from skyharvest.experiments.report import summary_frame
+
+    out = {}
+    for row in summary_frame(runs).to_dict("records"):
+        m = row["method"]
+        rs = sorted((r for r in runs if r["method"] == m), key=lambda r: r["seed"])
+        out[m] = {"runs": row["runs"], "real_episodes": row["real_episodes"], "seeds": [r["seed"] for r in rs],
+                  "to95": [r["real_episodes_to_95"] for r in rs], "to95_median": row["to95_median"],
+                  "to95_q25": row["to95_q25"], "to95_q75": row["to95_q75"], "reached_95": row["reached_95"],
+                  "final_score_median": row["final_score_median"], "final_score_min": row["final_score_min"],
+                  "seconds_median": row["seconds_median"]}
+    return out
+
+
+def sample_efficiency(from_dir: Path | None, seeds: int, jobs: int) -> dict:
+    from skyharvest.experiments.report import load_runs
+    from skyharvest.experiments.sweep import sweep
+
+    sweep_dir = from_dir
+    if sweep_dir is None:
+        sweep_dir = RESULTS / "map_dqn_sweep"
+        sweep(["paper"], list(METHODS), seeds, 300, sweep_dir, jobs=jobs, progress=True)
+    runs = [r for r in load_runs(sweep_dir) if r["method"] in METHODS and r["scenario_arg"] == "paper"]
+    return {"sweep_dir": str(sweep_dir), "summary": summarise_runs(runs)}
+
+
+def _filled_method(name: str, episodes: int = 100):
+    from skyharvest.agents.config import TrainConfig
+    from skyharvest.agents.methods import RunContext, make_method
+    from skyharvest.scenario import load_scenario
+
+    ctx = RunContext(load_scenario("paper"), 0, TrainConfig())
+    m = make_method(name, ctx)
+    agent = m.agent
+    store = m._store(m.real_buffer)
+    for _ in range(episodes):  # the untrained agent's exploration, no gradient steps
+        ctx.fly_real(lambda o: agent.act(m.encoder(o), 1.0)[0], store)
+    return m
+
+
+def speed(steps: int = 300, repeats: int = 3) -> dict:
+    import torch
+
+    from skyharvest.agents.simulate import update_from
+
+    torch.set_num_threads(1)
+    out = {}
+    for name in ("map-dqn", "dqn"):
+        m = _filled_method(name)
+        for _ in range(20):
+            update_from(m.agent, [m.real_buffer], m.encoder)
+        best_wall, best_cpu = np.inf, np.inf
+        for _ in range(repeats):
+            w, c = time.perf_counter(), time.process_time()
+            for _ in range(steps):
+                update_from(m.agent, [m.real_buffer], m.encoder)
+            best_wall = min(best_wall, time.perf_counter() - w)
+            best_cpu = min(best_cpu, time.process_time() - c)
+        out[name] = {"gradient_steps_per_s_wall": steps / best_wall, "gradient_steps_per_s_cpu": steps / best_cpu,
+                     "batch_size": m.agent.cfg.batch_size, "buffer": len(m.real_buffer),
+                     "parameters": sum(p.numel() for p in m.agent.q.parameters())}
+    return out
+
+
+SOLO = """
+import json, resource, sys, time, torch
+from skyharvest.agents.train import train
+from skyharvest.scenario import load_scenario
+torch.set_num_threads(1)
+w, c = time.perf_counter(), time.process_time()
+res = train(load_scenario("paper"), "map-dqn", 0, int(sys.argv[1]))
+print(json.dumps({"wall_seconds": time.perf_counter() - w, "cpu_seconds": time.process_time() - c,
+                  "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+                  "real_episodes_to_95": res.real_episodes_to_95, "final_score": res.curve[-1]["score"]}))
+"""
+
+
+def solo(episodes: int = 300) -> dict:
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    done = subprocess.run([sys.executable, "-c", SOLO, str(episodes)], capture_output=True, text=True, env=env,
+                          check=True)
+    return {"real_episodes": episodes, **json.loads(done.stdout.strip().splitlines()[-1])}
+
+
+def ablation(seeds: int, episodes: int, jobs: int) -> dict:
+    from skyharvest.agents.config import TrainConfig
+    from skyharvest.experiments.report import load_runs
+    from skyharvest.experiments.sweep import sweep
+
+    out = {}
+    for variant, over in ABLATION.items():
+        cfg = TrainConfig().to_dict()
+        cfg["map_dqn"].update(over)
+        d = RESULTS / "map_dqn_ablation" / variant
+        sweep(["paper"], ["map-dqn"], seeds, episodes, d, jobs=jobs, config=cfg, progress=True)
+        out[variant] = {"overrides": over, **summarise_runs(load_runs(d))["map-dqn"]}
+        print(f"ablation {variant}: median real episodes to 95 % {out[variant]['to95_median']}", flush=True)
+    return out
+
+
+def tuning_log(dirs: list[Path]) -> list[dict]:
+    """What each tuning sweep changed from today's defaults, and how it did."""
+    from skyharvest.agents.config import TrainConfig
+    from skyharvest.experiments.report import load_runs
+
+    default = TrainConfig().to_dict()["map_dqn"]
+    log = []
+    for d in dirs:
+        manifest = json.loads((d / "manifest.json").read_text())
+        used = manifest["settings"]["config"].get("map_dqn", {})
+        diff = {k: v for k, v in used.items() if default.get(k) != v and not (
+            isinstance(v, list) and list(default.get(k, ())) == v)}
+        runs = load_runs(d)
+        s = summarise_runs(runs).get("map-dqn") if runs else None
+        log.append({"name": d.name, "differs_from_default": diff, "created": manifest.get("created"),
+                    **(s or {"runs": 0})})
+    return log
+
+
+def tables(res: dict) -> str:
+    fmt = lambda v: "—" if v is None else ("not reached" if not np.isfinite(v) else f"{v:g}")  # noqa: E731
+    lines = []
+    se = res.get("sample_efficiency")
+    if se:
+        s = se["summary"]
+        lines += ["| method | runs | real episodes to 95 % (median [IQR]) | reached | final score (median / min) |",
+                  "|---|---:|---:|---:|---:|"]
+        for m, v in s.items():
+            lines.append(f"| {m} | {v['runs']} | {fmt(v['to95_median'])} [{fmt(v['to95_q25'])}–{fmt(v['to95_q75'])}]"
+                         f" | {v['reached_95']}/{v['runs']} | {v['final_score_median']:.3f} / {v['final_score_min']:.3f} |")
+        if "map-dqn" in s and "dqn" in s:
+            ratio = s["map-dqn"]["to95_median"] / s["dqn"]["to95_median"]
+            lines += ["", "| target | measured | met |", "|---|---:|:---:|",
+                      f"| map-dqn / dqn, median real episodes to 95 % <= 0.7 | {ratio:.2f} | "
+                      f"{'yes' if ratio <= 0.7 else 'NO'} |",
+                      f"| map-dqn final score >= 0.98 (median) | {s['map-dqn']['final_score_median']:.3f} | "
+                      f"{'yes' if s['map-dqn']['final_score_median'] >= 0.98 else 'NO'} |"]
+    if res.get("solo"):
+        so = res["solo"]
+        lines += [f"| one {so['real_episodes']}-real-episode map-dqn run <= 180 s | {so['wall_seconds']:.0f} s wall, "
+                  f"{so['cpu_seconds']:.0f} s CPU | {'yes' if so['wall_seconds'] <= 180 else 'NO'} |",
+                  f"| its peak memory <= 2 GB | {so['peak_rss_mb']:.0f} MB | {'yes' if so['peak_rss_mb'] <= 2048 else 'NO'} |"]
+    if res.get("speed"):
+        lines += ["", "| agent | parameters | batch | gradient steps/s (wall) | (CPU time) |", "|---|---:|---:|---:|---:|"]
+        for m, v in res["speed"].items():
+            lines.append(f"| {m} | {v['parameters']:,} | {v['batch_size']} | {v['gradient_steps_per_s_wall']:.0f} | "
+                         f"{v['gradient_steps_per_s_cpu']:.0f} |")
+    if res.get("ablation"):
+        lines += ["", "| variant | map_dqn overrides | runs | real episodes to 95 % (median [IQR]) | reached | final (median) |",
+                  "|---|---|---:|---:|---:|---:|"]
+        for k, v in res["ablation"].items():
+            lines.append(f"| {k} | `{json.dumps(v['overrides'])}` | {v['runs']} | {fmt(v['to95_median'])} "
+                         f"[{fmt(v['to95_q25'])}–{fmt(v['to95_q75'])}] | {v['reached_95']}/{v['runs']} | "
+                         f"{v['final_score_median']:.3f} |")
+    if res.get("tuning"):
+        lines += ["", "| tuning sweep | differs from today's defaults | runs x episodes | to 95 % per seed | median |",
+                  "|---|---|---:|---|---:|"]
+        for t in res["tuning"]:
+            if t.get("runs"):
+                lines.append(f"| {t['name']} | `{json.dumps(t['differs_from_default'])}` | {t['runs']} x "
+                             f"{t['real_episodes']} | {t['to95']} | {fmt(t['to95_median'])} |")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--from", dest="from_dir", type=Path, help="reproduce/sweep directory with the three methods")
+    ap.add_argument("--seeds", type=int, default=10)
+    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--ablation-seeds", type=int, default=5)
+    ap.add_argument("--ablation-episodes", type=int, default=200)
+    ap.add_argument("--tuning", type=Path, nargs="*", default=[], help="tuning sweep directories to log")
+    ap.add_argument("--skip", default="", help="comma-separated parts to skip: efficiency,speed,solo,ablation")
+    ap.add_argument("--json", type=Path, default=RESULTS / "map_dqn.json")
+    args = ap.parse_args(argv)
+
+    from skyharvest._io import atomic_write_json
+
+    skip = {s.strip() for s in args.skip.split(",") if s.strip()}
+    t0 = time.perf_counter()
+    res: dict = {"benchmark": "map_dqn", "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+                 "machine": _machine()}
+    if "speed" not in skip:
+        res["speed"] = speed()
+        print(json.dumps(res["speed"]), flush=True)
+    if "solo" not in skip:
+        res["solo"] = solo()
+        print(json.dumps(res["solo"]), flush=True)
+    if "efficiency" not in skip:
+        res["sample_efficiency"] = sample_efficiency(args.from_dir, args.seeds, args.jobs)
+    if "ablation" not in skip:
+        res["ablation"] = ablation(args.ablation_seeds, args.ablation_episodes, args.jobs)
+    if args.tuning:
+        res["tuning"] = tuning_log(args.tuning)
+    res["machine"]["load_average_end"] = list(os.getloadavg())
+    res["total_seconds"] = time.perf_counter() - t0
+    res["markdown"] = tables(res)
+    print(res["markdown"])
+    atomic_write_json(args.json, res, overwrite=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
