@@ -11,14 +11,16 @@ from pathlib import Path
 from .report import make_report
 from .sweep import sweep
 
-METHODS = ["model-aided", "model-aided-dp", "map-dqn", "dqn", "dqn-raw"]
+# Longest runs first, so that the last worker is not left alone with a long run.
+METHODS = ["map-dqn", "dqn", "dqn-raw", "model-aided", "model-aided-dp"]
 
 # Real episodes per method: enough for the baselines to converge on the paper scenario (measured), and
-# the model-aided methods' full budget.
-FULL = {"seeds": 10, "real_episodes": {"model-aided": 20, "model-aided-dp": 20, "map-dqn": 300, "dqn": 300,
-                                        "dqn-raw": 300}}
-QUICK = {"seeds": 3, "real_episodes": {"model-aided": 5, "model-aided-dp": 5, "map-dqn": 150, "dqn": 150,
-                                       "dqn-raw": 150}}
+# the model-aided methods' full budget. The quick plan gives the map-based agent (median 47 real episodes
+# to 95 %, but ~3x the compute per episode of the MLP DQN) 60 episodes, to stay within ~3 minutes.
+FULL = {"seeds": 10, "real_episodes": {"map-dqn": 300, "dqn": 300, "dqn-raw": 300, "model-aided": 20,
+                                        "model-aided-dp": 20}}
+QUICK = {"seeds": 3, "real_episodes": {"map-dqn": 60, "dqn": 150, "dqn-raw": 150, "model-aided": 5,
+                                       "model-aided-dp": 5}}
 
 
 def reproduce(out: str | Path, quick: bool = False, jobs: int = 2, backend: str = "local",
