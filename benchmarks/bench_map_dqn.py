@@ -52,6 +52,10 @@ ABLATION = {
 }
 
 
+# [map_dqn] keys added while tuning, with the behaviour the code had before them.
+ADDED_LATER = {"deployed": "online"}
+
+
 def _machine() -> dict:
     import skyharvest
 
@@ -169,7 +173,8 @@ def tuning_log(dirs: list[Path]) -> list[dict]:
     log = []
     for d in dirs:
         manifest = json.loads((d / "manifest.json").read_text())
-        used = manifest["settings"]["config"].get("map_dqn", {})
+        # Settings added during tuning took, in older sweeps, the value the code had then.
+        used = {**ADDED_LATER, **manifest["settings"]["config"].get("map_dqn", {})}
         diff = {k: v for k, v in used.items() if default.get(k) != v and not (
             isinstance(v, list) and list(default.get(k, ())) == v)}
         runs = load_runs(d)

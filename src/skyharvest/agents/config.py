@@ -54,7 +54,7 @@ class MapDQNConfig(DQNConfig):
     exploration: str = "softmax"
     temperature: float = 0.1
     amsgrad: bool = True
-    deployed: str = "target"  # network whose greedy policy is flown and scored: target (theirs saves it) | online
+    deployed: str = "target"  # whose greedy policy is flown and scored: target (theirs: test episodes, saved model) | online
 
 
 @dataclass(frozen=True)

@@ -95,7 +95,8 @@ class DQNAgent:
     @torch.no_grad()
     def soft_update(self, tau: float) -> None:
         """theta_target <- tau theta + (1 - tau) theta_target (Bayerlein et al. 2020, after every step)."""
-        torch._foreach_lerp_(list(self.q_target.parameters()), list(self.q.parameters()), tau)
+        for target, online in zip(self.q_target.parameters(), self.q.parameters()):
+            target.lerp_(online, tau)
 
     def state_dict(self) -> dict:
         return {"q": self.q.state_dict(), "q_target": self.q_target.state_dict(),

@@ -1,4 +1,4 @@
-"""The map-based baseline's observation (akin to Bayerlein et al. 2020): state plus the mixed radio map.
+"""The `map-dqn-mlp` ablation's observation: the state plus crops of the mixed radio map, for an MLP.
 
 The mixed radio map is the expected data of hovering at each lattice cell in the *true* world (perfect
 knowledge of nodes and channel). The Q-network sees a UAV-centred local crop of it and a coarse global
