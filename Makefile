@@ -5,16 +5,28 @@ BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.installed
 TORCH   := torch==2.13.0
 
-.PHONY: setup demo test bench bench-learn bench-agents bench-map bench-sweep bench-all clean
+.PHONY: setup llvm demo test mutate bench bench-learn bench-agents bench-map bench-sweep bench-suite bench-generalize bench-raytraced study-raytraced bench-all clean
 
 setup: $(STAMP)
 
 $(STAMP): pyproject.toml
+	@$(MAKE) --no-print-directory llvm
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet $(TORCH)
-	$(BIN)/python -m pip install --quiet -e ".[dev,ray,tensorboard]" $(TORCH)
+	$(BIN)/python -m pip install --quiet -e ".[dev,ray,tensorboard,raytracing]" $(TORCH)
 	touch $(STAMP)
+
+# Sionna RT's engine (Dr.Jit) needs the system's LLVM >= 19 (with Debian 12's LLVM 15 it aborts). Installed with
+# apt-get where there is one (as root, or through sudo); elsewhere one line says what to install.
+llvm:
+	@if $(PY) src/skyharvest/_llvm.py >/dev/null 2>&1; then :; \
+	elif command -v apt-get >/dev/null 2>&1; then \
+	  SUDO=$$( [ "$$(id -u)" = 0 ] || echo sudo ); \
+	  DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -q libllvm19 >/dev/null 2>&1 || \
+	  { $$SUDO apt-get update -q >/dev/null && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -q libllvm19 >/dev/null; } || \
+	  echo "skyharvest: could not install libllvm19: ray tracing needs LLVM >= 19 (set DRJIT_LIBLLVM_PATH=/path/to/libLLVM.so)"; \
+	else echo "skyharvest: ray tracing needs LLVM >= 19: install it (e.g. brew install llvm) and set DRJIT_LIBLLVM_PATH=/path/to/libLLVM.so"; fi
 
 demo: setup
 	$(BIN)/skyharvest reproduce --quick --out results/demo
@@ -22,11 +34,20 @@ demo: setup
 test: setup
 	$(BIN)/python -m pytest -q
 
+# Mutation testing ([tool.mutmut] in pyproject.toml); hours of CPU for every module: MUTANTS="glob ..." picks
+# mutants by name (e.g. MUTANTS="skyharvest.vector_env*"), results in mutants/ (`mutmut results`).
+MUTANTS ?=
+mutate: setup
+	$(BIN)/python -c "import mutmut" 2>/dev/null || $(BIN)/python -m pip install --quiet "mutmut>=3.8,<4"
+	env -u PYTHONPATH nice -n 10 $(BIN)/mutmut run --max-children 2 $(MUTANTS)
+	$(BIN)/mutmut export-cicd-stats 2>/dev/null || true
+
 bench: setup          # core model: world, DP, env, LoS, scaling (~2 min)
 	$(BIN)/python benchmarks/run_all.py
 
-bench-learn: setup    # channel learning and localization, 10 seeds (~5 min)
+bench-learn: setup    # channel learning and localization, 10 seeds (~5 min); from imported campaigns (~5 min)
 	$(BIN)/python benchmarks/bench_localization.py
+	$(BIN)/python benchmarks/bench_campaign.py
 
 bench-agents: setup   # real episodes to 95 %, 10 seeds (~25 min), and our DQN vs Stable-Baselines3 (~10 min)
 	$(BIN)/python benchmarks/sample_efficiency.py
@@ -38,7 +59,19 @@ bench-map: setup      # map-based DQN vs standard DQN (10 seeds each), its speed
 bench-sweep: setup    # 1 vs 2 local workers (~3 min)
 	$(BIN)/python benchmarks/sweep_speedup.py
 
-bench-all: bench bench-learn bench-agents bench-map bench-sweep
+bench-suite: setup    # scenario suite: lattice sizes, world-build and DP times over 30 scenarios (~10 s)
+	$(BIN)/python benchmarks/suite_budget.py
+
+bench-generalize: setup  # model-aided planning and DQN on 30 random scenarios x 3 seeds (target <= 45 min)
+	$(BIN)/python benchmarks/generalization.py
+
+bench-raytraced: setup   # ray-traced paper world: cold build, build from the cache (~2 min)
+	$(BIN)/python benchmarks/bench_raytraced.py
+
+study-raytraced: setup   # four methods x 10 seeds on the ray-traced paper scenario, with map errors (hours)
+	$(BIN)/python benchmarks/raytraced_study.py --out results/raytraced-study
+
+bench-all: bench bench-learn bench-agents bench-map bench-sweep bench-suite
 
 clean:
-	rm -rf $(VENV) build *.egg-info src/*.egg-info
+	rm -rf $(VENV) build *.egg-info src/*.egg-info mutants

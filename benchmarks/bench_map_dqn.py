@@ -1,12 +1,12 @@
 """The map-based baseline (Bayerlein et al. 2020 on our lattice) against standard DQN (issue 9 targets).
 
-    .venv/bin/python benchmarks/bench_map_dqn.py [--from DIR] [--seeds 10] [--jobs 2]
+    .venv/bin/python benchmarks/bench_map_dqn.py [--from DIR ...] [--out DIR] [--seeds 10] [--jobs 2]
         [--ablation-seeds 5] [--ablation-episodes 200] [--tuning DIR ...] [--skip solo,speed,ablation]
 
 1. Sample efficiency, paper scenario: real episodes to 95 % of the optimum (median over seeds) for
    ``map-dqn``, ``dqn`` (one-hot state) and ``dqn-raw`` (raw state), read from a ``skyharvest reproduce``
-   or sweep directory (``--from``), else swept here (300 real episodes, ``--seeds`` seeds) into
-   ``benchmarks/results/map_dqn_sweep`` (resumable). Targets: map-dqn median <= 0.7 x dqn median;
+   or sweep directories (``--from``), else swept here (300 real episodes, ``--seeds`` seeds, seed by
+   seed) into ``--out``/seed<k> (resumable; default ``runs/bench-map-dqn``). Targets: map-dqn median <= 0.7 x dqn median;
    map-dqn final score >= 0.98 (median).
 2. Speed: gradient steps per second of the map agent (and of the MLP DQN for reference) on a replay
    buffer filled by 100 real episodes of the untrained agent's exploration, one torch thread, best of 3;
@@ -78,16 +78,29 @@ def summarise_runs(runs: list[dict]) -> dict:
     return out
 
 
-def sample_efficiency(from_dir: Path | None, seeds: int, jobs: int) -> dict:
-    from skyharvest.experiments.report import load_runs
+def sample_efficiency(from_dirs: list[Path] | None, seeds: int, jobs: int, out: Path, on_seed=None) -> dict:
+    """Runs of the three methods; swept here seed by seed (one sweep directory per seed under ``out``), so
+    a benchmark stopped early has the same number of seeds of every method."""
     from skyharvest.experiments.sweep import sweep
 
-    sweep_dir = from_dir
-    if sweep_dir is None:
-        sweep_dir = RESULTS / "map_dqn_sweep"
-        sweep(["paper"], list(METHODS), seeds, 300, sweep_dir, jobs=jobs, progress=True)
-    runs = [r for r in load_runs(sweep_dir) if r["method"] in METHODS and r["scenario_arg"] == "paper"]
-    return {"sweep_dir": str(sweep_dir), "summary": summarise_runs(runs)}
+    dirs = from_dirs
+    if not dirs:
+        dirs = []
+        for seed in range(seeds):
+            d = out / f"seed{seed}"
+            sweep(["paper"], list(METHODS), [seed], 300, d, jobs=jobs, progress=False)
+            dirs.append(d)
+            print(f"seed {seed} done", flush=True)
+            if on_seed is not None:  # partial results after every seed
+                on_seed(_summary(dirs))
+    return _summary(dirs)
+
+
+def _summary(dirs: list[Path]) -> dict:
+    from skyharvest.experiments.report import load_runs
+
+    runs = [r for d in dirs for r in load_runs(d) if r["method"] in METHODS and r["scenario_arg"] == "paper"]
+    return {"sweep_dirs": [str(d) for d in dirs], "summary": summarise_runs(runs)}
 
 
 def _filled_method(name: str, episodes: int = 100):
@@ -148,7 +161,7 @@ def solo(episodes: int = 300) -> dict:
     return {"real_episodes": episodes, **json.loads(done.stdout.strip().splitlines()[-1])}
 
 
-def ablation(seeds: int, episodes: int, jobs: int) -> dict:
+def ablation(seeds: int, episodes: int, jobs: int, out: Path) -> dict:
     from skyharvest.agents.config import TrainConfig
     from skyharvest.experiments.report import load_runs
     from skyharvest.experiments.sweep import sweep
@@ -157,7 +170,7 @@ def ablation(seeds: int, episodes: int, jobs: int) -> dict:
     for variant, over in ABLATION.items():
         cfg = TrainConfig().to_dict()
         cfg["map_dqn"].update(over)
-        d = RESULTS / "map_dqn_ablation" / variant
+        d = out / "ablation" / variant
         sweep(["paper"], ["map-dqn"], seeds, episodes, d, jobs=jobs, config=cfg, progress=True)
         out[variant] = {"overrides": over, **summarise_runs(load_runs(d))["map-dqn"]}
         print(f"ablation {variant}: median real episodes to 95 % {out[variant]['to95_median']}", flush=True)
@@ -231,7 +244,10 @@ def tables(res: dict) -> str:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--from", dest="from_dir", type=Path, help="reproduce/sweep directory with the three methods")
+    ap.add_argument("--from", dest="from_dirs", type=Path, nargs="*", default=[],
+                    help="reproduce/sweep directories with the three methods")
+    ap.add_argument("--out", type=Path, default=Path("runs/bench-map-dqn"),
+                    help="where the sample-efficiency sweeps go without --from (one directory per seed)")
     ap.add_argument("--seeds", type=int, default=10)
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--ablation-seeds", type=int, default=5)
@@ -247,23 +263,35 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     res: dict = {"benchmark": "map_dqn", "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
                  "machine": _machine()}
+
+    def save(final: bool = False) -> None:
+        res["machine"]["load_average_end"] = list(os.getloadavg())
+        res["total_seconds"] = time.perf_counter() - t0
+        res["complete"] = final
+        res["markdown"] = tables(res)
+        atomic_write_json(args.json, res, overwrite=True)
+
     if "speed" not in skip:
         res["speed"] = speed()
         print(json.dumps(res["speed"]), flush=True)
+        save()
     if "solo" not in skip:
         res["solo"] = solo()
         print(json.dumps(res["solo"]), flush=True)
+        save()
     if "efficiency" not in skip:
-        res["sample_efficiency"] = sample_efficiency(args.from_dir, args.seeds, args.jobs)
+        def partial(summary):
+            res["sample_efficiency"] = summary
+            save()
+
+        res["sample_efficiency"] = sample_efficiency(args.from_dirs, args.seeds, args.jobs, args.out, partial)
+        save()
     if "ablation" not in skip:
-        res["ablation"] = ablation(args.ablation_seeds, args.ablation_episodes, args.jobs)
+        res["ablation"] = ablation(args.ablation_seeds, args.ablation_episodes, args.jobs, args.out)
     if args.tuning:
         res["tuning"] = tuning_log(args.tuning)
-    res["machine"]["load_average_end"] = list(os.getloadavg())
-    res["total_seconds"] = time.perf_counter() - t0
-    res["markdown"] = tables(res)
+    save(final=True)
     print(res["markdown"])
-    atomic_write_json(args.json, res, overwrite=True)
     return 0
 
 

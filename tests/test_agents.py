@@ -8,13 +8,12 @@ import pytest
 import torch
 
 from skyharvest.agents.buffers import ReplayBuffer, sample_union
-from skyharvest.agents.config import DQNConfig, ModelAidedConfig, TrainConfig
+from skyharvest.agents.config import DQNConfig
 from skyharvest.agents.dqn import DQNAgent
 from skyharvest.agents.evaluate import real_episodes_to
 from skyharvest.agents.features import ObsEncoder
 from skyharvest.agents.schedules import epsilon
 from skyharvest.env import DataHarvestEnv
-from skyharvest.planner import expected_data, optimal_plan
 
 
 def test_epsilon_schedule_closed_form():

@@ -49,11 +49,11 @@ def test_noise_free_measurements_recover_channel_and_positions(paper, paper_worl
     np.testing.assert_allclose(log.gain_db, true, atol=1e-9)
     # the network matches the true mean gain on the anchors' links
     assert channel.info["fit_rmse_db"] < 0.05
-    # and every unknown node is found to under 1 m
+    # and every unknown node is found to under 1 m (flight seeds 0-4: worst 0.27 m)
     assert [e.node for e in estimates] == list(np.flatnonzero(~paper.known))
+    errors = {e.node: math.dist(e.position, paper.nodes_xy[e.node]) for e in estimates}
+    assert max(errors.values()) < 1.0, errors
     for e in estimates:
-        err = math.dist(e.position, paper.nodes_xy[e.node])
-        assert err < 1.0, (e.node, err)
         assert bool(FeasibleMap(paper.city).feasible(e.position)[0])
 
 

@@ -5,18 +5,18 @@ import os
 import signal
 import subprocess
 import sys
-import time
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from skyharvest.agents.config import TrainConfig
 from skyharvest.agents.train import METHODS, RunContext, StandardDQN, train
-from skyharvest.planner import expected_data, fly
+from skyharvest.planner import optimal_plan
 from skyharvest.scenario import load_scenario
 
+import reference as ref
 from conftest import write_tiny
+from waiting import rows, wait_for
 
 SMALL = {"dqn": {"hidden": [32, 32], "learning_starts": 32, "batch_size": 32, "updates_per_step": 2},
          "map_dqn": {"hidden": [32, 32], "local_size": 3, "global_scaling": 1, "conv_layers": 1, "conv_kernels": 4,
@@ -49,14 +49,11 @@ def _curve(res):
 @pytest.mark.parametrize("method", METHODS)
 def test_evaluation_is_the_true_value_of_the_flown_actions(tiny6, method):
     res = train(tiny6, method, 0, 3, cfg())
-    world = tiny6.world()
-    ctx = RunContext(tiny6, 0, cfg())
-    assert res.optimum == pytest.approx(ctx.optimum)
+    assert res.optimum == pytest.approx(ref.trajectory_value(tiny6, optimal_plan(tiny6.world()).actions), rel=1e-9)
     for c in res.curve:
-        # the stored actions are as executed: flying them again is never overridden
-        flight = fly(world, c["actions"], ctx.safety)
-        assert not any(flight.overridden)
-        assert c["expected_data"] == pytest.approx(expected_data(world, c["actions"], ctx.safety), rel=1e-12)
+        # the stored actions are as executed (flying them again is never overridden: the reference asserts
+        # it), and their value is recomputed from docs/model.md alone, not by planner.fly
+        assert c["expected_data"] == pytest.approx(ref.trajectory_value(tiny6, c["actions"]), rel=1e-9)
         assert c["score"] == pytest.approx(c["expected_data"] / res.optimum, rel=1e-12)
         assert 0.0 <= c["score"] <= 1.0 + 1e-12
     if method.startswith("model-aided"):
@@ -73,9 +70,12 @@ def test_standard_dqn_learns_on_the_tiny_scenario(tiny6):
 def test_model_aided_methods_reach_the_optimum_quickly(tiny6):
     dp = train(tiny6, "model-aided-dp", 0, 3, cfg())
     assert dp.curve[-1]["score"] >= 0.95
-    ma = train(tiny6, "model-aided", 0, 4, cfg({"model": {"sim_episodes": 150}}))
-    scores = [c["score"] for c in ma.curve]
-    assert scores[0] < 0.6 and min(scores[1:]) >= 0.95  # the untrained first flight, then near-optimal
+    # the adaptive schedule trains until the greedy flight is near the learned optimum: near-optimal at once
+    ma = train(tiny6, "model-aided", 0, 3, cfg({"model": {"sim_schedule": "adaptive"}}))
+    assert min(c["score"] for c in ma.curve) >= 0.95
+    # the paper's fixed I = 150: the untrained first flight is scored after its 150 simulated episodes
+    fixed = train(tiny6, "model-aided", 0, 4, cfg({"model": {"sim_schedule": "fixed", "sim_episodes": 150}}))
+    assert min(c["score"] for c in fixed.curve[1:]) >= 0.95
 
 
 def test_overridden_steps_store_the_chosen_action_and_the_penalty(tiny6):
@@ -126,6 +126,7 @@ def test_resume_equals_the_unbroken_run(tiny6, tmp_path, method):
     assert ra["curve"] == rb["curve"]
 
 
+@pytest.mark.slow
 def test_resume_after_sigkill_equals_the_unbroken_run(tiny_file, tiny6, tmp_path):
     from skyharvest.agents.config import config_to_toml
 
@@ -133,21 +134,19 @@ def test_resume_after_sigkill_equals_the_unbroken_run(tiny_file, tiny6, tmp_path
     conf.write_text(config_to_toml(cfg()))
     out = tmp_path / "run"
     cmd = [sys.executable, "-m", "skyharvest.cli", "train", tiny_file, "--method", "model-aided", "--seed", "2",
-           "--real-episodes", "6", "--out", str(out), "--config", str(conf), "--json"]
+           "--real-episodes", "4", "--out", str(out), "--config", str(conf), "--json"]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, env=env)
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
     ckpt = out / "checkpoint.pt"
-    deadline = time.time() + 120
-    while time.time() < deadline and not ckpt.exists():
-        time.sleep(0.05)
-    time.sleep(0.3)
+    # Killed once episode 2 is logged: its checkpoint may or may not be written yet, episodes 3-4 are not.
+    wait_for(lambda: rows(out / "events.jsonl") >= 2 and ckpt.exists(), proc, "episode 2 in events.jsonl")
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     assert ckpt.exists() and not (out / "result.json").exists()
     done = subprocess.run(cmd + ["--resume"], capture_output=True, text=True, env=env)
     assert done.returncode == 0, done.stderr
     resumed = json.loads(done.stdout)
-    whole = train(tiny6, "model-aided", 2, 6, cfg())
+    whole = train(tiny6, "model-aided", 2, 4, cfg())
     assert [c["score"] for c in resumed["curve"]] == [c["score"] for c in whole.curve]
     assert [c["actions"] for c in resumed["curve"]] == [c["actions"] for c in whole.curve]
     assert resumed["localization_error_m"] == whole.localization_error_m

@@ -1,4 +1,4 @@
-"""The radio channel (SPEC section 5, paper eq. 4 and 6).
+"""The radio channel (docs/model.md section 5, paper eq. 4 and 6).
 
 A channel maps link geometry (3D distance d, elevation phi = arcsin(ground distance / d), LoS flag) to a
 mean gain in dB and a shadowing spread. The true segmented channel and the learned one (``learn/``)
@@ -19,6 +19,15 @@ GAUSS_HERMITE_ORDER = 32
 
 class Channel(Protocol):
     def mean_gain_db(self, distance: np.ndarray, elevation: np.ndarray, los: np.ndarray) -> np.ndarray: ...
+
+    def sigma_db(self, los: np.ndarray) -> np.ndarray: ...
+
+
+class PositionalChannel(Protocol):
+    """A channel known only at positions (the ray-traced one, ``raytracing.py``): a world asks it for the
+    (U, K) table of mean gains between its UAV sample points and its nodes, given their LoS flags."""
+
+    def link_gains_db(self, uav_xyz: np.ndarray, nodes_xyz: np.ndarray, los: np.ndarray) -> np.ndarray: ...
 
     def sigma_db(self, los: np.ndarray) -> np.ndarray: ...
 

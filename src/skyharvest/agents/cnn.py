@@ -69,9 +69,10 @@ class MapQNetwork(nn.Module):
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         # Replayed batches repeat states: rows are told apart by cell and scalars (one key when there is a
-        # single scalar in [0, 1], as the battery is; row-wise unique otherwise).
+        # single scalar in [0, 1], as the battery is: cell * 3 + b never collides, b = 1 included;
+        # row-wise unique otherwise).
         if obs.shape[-1] == 2:
-            _, first, state_of = _unique_rows(obs[:, 0].double() * 2 + obs[:, 1].double())
+            _, first, state_of = _unique_rows(obs[:, 0].double() * 3 + obs[:, 1].double())
             states = obs[first]
         else:
             states, state_of = torch.unique(obs, dim=0, return_inverse=True)

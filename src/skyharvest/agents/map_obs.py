@@ -25,8 +25,8 @@ PAD = {"nfz": 1.0, "buildings": 1.0, "heights": 1.0, "start": 0.0, "end": 0.0, "
 
 
 def known_city(scenario) -> City:
-    """The city map the UAV is given (today the true city; the one place to swap in an erroneous map)."""
-    return scenario.city
+    """The city map the UAV is given: ``scenario.uav_city`` (the true city unless ``[map_errors]``)."""
+    return getattr(scenario, "uav_city", scenario.city)
 
 
 def building_summary(city: City, centres: np.ndarray, side: float) -> tuple[np.ndarray, np.ndarray]:
@@ -95,19 +95,24 @@ def local_maps(maps: np.ndarray, pad: np.ndarray, size: int) -> np.ndarray:
     return np.stack([padded[:, i : i + size, j : j + size] for i in range(nx) for j in range(ny)])
 
 
-def global_shape(nx: int, ny: int, g: int) -> tuple[int, int]:
-    """Pooled blocks per axis: enough odd-count g-blocks around the centre block to see the whole map."""
+def global_shape(nx: int, ny: int, g: int, min_blocks: int = 1) -> tuple[int, int]:
+    """Pooled blocks per axis: enough odd-count g-blocks around the centre block to see the whole map.
+
+    At least ``min_blocks`` per axis (the valid convolutions need them on a small map): the extra blocks
+    lie outside the map and hold its pad values.
+    """
     h = (g - 1) // 2
-    kx, ky = (max(0, -(-(n - 1 - h) // g)) for n in (nx, ny))
+    kmin = max(0, min_blocks // 2)
+    kx, ky = (max(kmin, -(-(n - 1 - h) // g)) for n in (nx, ny))
     return 2 * kx + 1, 2 * ky + 1
 
 
-def global_maps(maps: np.ndarray, pad: np.ndarray, g: int) -> np.ndarray:
+def global_maps(maps: np.ndarray, pad: np.ndarray, g: int, min_blocks: int = 1) -> np.ndarray:
     """(P, C, Gx, Gy): the UAV-centred map average-pooled in g x g blocks, the UAV in the centre block."""
     if g < 1 or g % 2 != 1:
         raise ValueError(f"global map scaling must be odd and >= 1 (got {g})")
     c, nx, ny = maps.shape
-    gx, gy = global_shape(nx, ny, g)
+    gx, gy = global_shape(nx, ny, g, min_blocks)
     wx, wy = gx * g, gy * g  # window of cells around the UAV, centred
     padded = _pad(maps, pad, wx // 2, wy // 2)
     out = np.empty((nx * ny, c, gx, gy), np.float32)
@@ -126,12 +131,12 @@ class MapObservation:
     """
 
     def __init__(self, true_world: World, city: City, layers=LAYERS, local_size: int = 9,
-                 global_scaling: int = 3):
+                 global_scaling: int = 3, min_global: int = 1):
         self.layers = tuple(layers)
         maps, pad = map_layers(true_world, city, self.layers)
         self.maps, self.pad = maps, pad
         self.local = local_maps(maps, pad, local_size)
-        self.global_ = global_maps(maps, pad, global_scaling)
+        self.global_ = global_maps(maps, pad, global_scaling, min_global)
         lat = true_world.lattice
         self.size = np.asarray(true_world.city.size, dtype=np.float64)
         self.origin = lat.positions.min(axis=0)

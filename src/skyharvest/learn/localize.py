@@ -22,16 +22,41 @@ What makes it fast and robust (each step measured on the paper scenario, ``bench
   regularly ends a few metres off in a neighbouring cell (or in a far basin). Hence:
   1. coarse global scan: every point of a ``grid_step`` grid (offset drawn from the seed, so the truth
      is not on it by construction) outside the buildings is scored; its LoS matrix to the measurement
-     points is computed once and shared by all unknown nodes. For this ranking only, each measurement's
-     misfit is truncated at ``scan_cap`` sigma^2 (robust to the few misclassified links that a point a
-     few metres from the truth has), which put the right basin first for every node and seed tried;
-  2. the ``n_starts`` best well-separated scan points are each refined by a zoom: local scans of ever
-     finer grids (``zoom`` steps, each over +- the previous step) with the exact L*;
-  3. an independent PSO swarm is seeded at each zoomed start (the start itself plus particles spread
-     around it) and run on the exact L*; the best point seen by any stage is the estimate.
+     points is computed once and shared by all unknown nodes (and, in the agents' loop, kept across
+     flights: ``GridLos``). For this ranking only, the objective is made robust to the links a point a
+     few metres from the truth misclassifies: each measurement's misfit is truncated at ``scan_cap``
+     sigma^2, and it may be taken under the other class at a price of ``scan_flip`` sigma^2 (for the
+     three worst nodes of a suite scenario the true basin moved from rank 11, 7 and none to 3, 3 and 0;
+     with four starts, the suite's 90th-percentile error after 5 random flights went from 18.1 to 12.9 m:
+     30 scenarios x 3 seeds, ``skyharvest scenarios --seed 0``);
+  2. the ``n_starts`` best *local minima* of the scan (one per basin: the best few points of one wide
+     basin are no alternatives) are each refined by a zoom: local scans of ever finer grids (``zoom``
+     steps, each over +- the previous step), the first ``robust_zoom`` scored like the scan, the rest with
+     the exact objective; in the agents' loop a node's previous estimate is one more start;
+  3. one PSO swarm is seeded at the best zoomed start (the start itself plus particles spread around it)
+     and run on the exact objective; the best point seen is the estimate.
 * Candidates stay feasible (inside the map, outside every building): ``FeasibleMap`` clips to the map and
   pushes a candidate that lands inside a building to the nearest face; if that lands in another building,
   the particle keeps its previous (feasible) position.
+
+Channel uncertainty (the joint learner, ``joint``): when a class's curve is known only roughly (an anchor
+that never sees the UAV in LoS, a narrow range of distances), ``NodeObjective`` integrates an affine
+log-distance correction of each class out of the likelihood, in closed form per candidate
+(``priors``): with the candidate's class sums S = sum n/sigma^2 [1, x; x, x^2], t = sum n/sigma^2 r [1, x]
+(r the residual of the learned curve) and the correction's prior precision P,
+
+    -2 log p(g | c) = L*(c) - t' (S + P)^-1 t + log det(S + P) - log det P      (per class)
+
+so a candidate is judged with the best correction it can have, minus an Occam charge for needing it.
+With ``correction=None`` (the paper's anchors-only recipe) it is eq. 18 exactly.
+
+Uncertainty: each node's posterior over its position is kept as weighted points (``NodePosterior``): a
+fine local grid (exact objective) around the estimate and around every other zoomed start that is not
+negligible, and the coarse scan's points away from all of them (robust objective), weighted by
+exp(-(L - L_min) / 2T). T >= 1 tempers the
+likelihood by the reduced chi-square of the fit at the estimate, so a channel that fits worse than its
+sigmas say widens the posterior instead of making it overconfident. ``uncertainty_m`` is the posterior's
+root-mean-square distance from the estimate; posterior sampling (``posterior``) draws from the points.
 """
 
 from __future__ import annotations
@@ -43,25 +68,33 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import LearningError
-from .channel_net import GainTable, LearnedChannel
+from .channel_net import LearnedChannel
+from .gain_table import GainTable
+from .priors import X0, CorrectionPrior
 from .pso import PSOConfig, pso
 
 
 @dataclass(frozen=True)
 class LocalizeConfig:
     grid_step: float = 10.0  # spacing of the coarse global scan (m); its offset is drawn from the seed
-    n_starts: int = 2  # best well-separated coarse points, each refined and then searched by its own swarm
-    start_separation: float = 30.0  # minimum distance between two starts (m)
+    n_starts: int = 4  # best coarse local minima, each zoomed; a swarm refines the best of them
+    start_separation: float = 15.0  # minimum distance between two starts (m); starts are distinct local minima
     zoom: tuple[float, ...] = (2.0, 0.5, 0.125)  # local scans around each start, each over +- the previous step
     seed_spread: float = 0.5  # s.d. of the particles around their (zoomed) start (m)
     scan_cap: float | None = 9.0  # robust truncation (sigma^2 units) of the coarse scan's misfit; None: exact
+    scan_flip: float | None = 2.0  # the scan may take the other class at this price (sigma^2 units); None: never
+    robust_zoom: int = 1  # the first zoom levels scored like the scan (the rest, and the swarm, exactly)
     pso: PSOConfig = field(default_factory=lambda: PSOConfig(n_particles=12, iterations=20, patience=8, tol=1e-9))
     table_step: float = 0.05  # ground-distance step of the tabulated channel (m)
+    posterior_step: float = 2.0  # step of the local posterior grid around each estimate (m)
+    chunk: int = 512  # candidates evaluated at once (bounds memory: chunk x measurement points)
 
     def __post_init__(self):
         if not (self.grid_step > 0 and all(z > 0 for z in self.zoom) and self.table_step > 0 and self.n_starts >= 1
-                and self.start_separation >= 0 and self.seed_spread >= 0):
-            raise ValueError("grid_step, zoom and table_step must be > 0, n_starts >= 1, distances >= 0")
+                and self.start_separation >= 0 and self.seed_spread >= 0 and self.posterior_step > 0
+                and self.chunk >= 1):
+            raise ValueError("grid_step, zoom, table_step and posterior_step must be > 0, n_starts and chunk "
+                             ">= 1, distances >= 0")
 
 
 @dataclass
@@ -72,13 +105,56 @@ class NodeEstimate:
     measurements: int  # measurements of this node used
     error_m: float | None = None  # distance to the true position, when known (evaluation only)
     seconds: float = 0.0
+    uncertainty_m: float | None = None  # posterior RMS distance from the estimate
+    posterior: "NodePosterior | None" = None
+    tempering: float = 1.0  # T of the posterior (reduced chi-square of the fit at the estimate, >= 1)
 
     def to_json(self) -> dict:
         out = {"node": int(self.node), "position": [float(v) for v in self.position],
                "objective": float(self.objective), "measurements": int(self.measurements)}
+        if self.uncertainty_m is not None:
+            out["uncertainty_m"] = float(self.uncertainty_m)
         if self.error_m is not None:
             out["error_m"] = float(self.error_m)
         return out
+
+
+@dataclass
+class NodePosterior:
+    """A node's position posterior as weighted points, each standing for a square cell of half-side ``half``."""
+
+    points: np.ndarray  # (M, 2)
+    weights: np.ndarray  # (M,), sum 1
+    half: np.ndarray  # (M,)
+
+    def sample(self, rng: np.random.Generator, fmap: "FeasibleMap", n: int = 1) -> np.ndarray:
+        """n positions: a point drawn by weight, spread uniformly over its cell, kept feasible."""
+        i = rng.choice(len(self.weights), size=n, p=self.weights)
+        base = self.points[i]
+        cand = base + self.half[i, None] * rng.uniform(-1.0, 1.0, (n, 2))
+        return fmap.project(cand, base)
+
+    def rms_distance(self, center) -> float:
+        d2 = ((self.points - np.asarray(center, dtype=float)) ** 2).sum(axis=1) + 2.0 * self.half**2 / 3.0
+        return float(np.sqrt((self.weights * d2).sum()))
+
+    def state_dict(self) -> dict:
+        return {"points": self.points.copy(), "weights": self.weights.copy(), "half": self.half.copy()}
+
+    @classmethod
+    def from_state_dict(cls, d: dict) -> "NodePosterior":
+        return cls(*(np.asarray(d[k], dtype=float) for k in ("points", "weights", "half")))
+
+
+def posterior_weights(values: np.ndarray, tempering: float) -> np.ndarray:
+    """exp(-(L - L_min) / 2T), normalised; non-finite values get weight 0."""
+    v = np.asarray(values, dtype=float)
+    ok = np.isfinite(v)
+    w = np.zeros(len(v))
+    if ok.any():
+        w[ok] = np.exp(-(v[ok] - v[ok].min()) / (2.0 * tempering))
+        w /= w.sum()
+    return w
 
 
 class FeasibleMap:
@@ -143,10 +219,15 @@ class FeasibleMap:
 
 
 class NodeObjective:
-    """L*(c) of eq. 18 for one node, vectorised over candidates; everything candidate-free is cached."""
+    """L*(c) of eq. 18 for one node, vectorised over candidates; everything candidate-free is cached.
+
+    With ``correction`` (a ``CorrectionPrior``), each class's affine log-distance correction is integrated
+    out (module docstring); without, it is eq. 18 exactly.
+    """
 
     def __init__(self, points_xy, count, mean, ss, table: GainTable, sigma_los: float, sigma_nlos: float,
-                 los_index, altitude: float, node_height: float):
+                 los_index, altitude: float, node_height: float, correction: CorrectionPrior | None = None,
+                 chunk: int = 512):
         keep = np.asarray(count) > 0
         self.points_xy = np.ascontiguousarray(np.asarray(points_xy, dtype=float)[keep])
         self.uav_xyz = np.column_stack([self.points_xy, np.full(len(self.points_xy), float(altitude))])
@@ -159,8 +240,14 @@ class NodeObjective:
         # candidate-free parts of the per-point cost, per class
         self.base_los = self.count * log_ratio + ss / sigma_los**2
         self.base_nlos = ss / sigma_nlos**2
+        self.scatter = (ss / sigma_nlos**2, ss / sigma_los**2)  # within-point residuals, per class
+        self.weight = (self.count / sigma_nlos**2, self.count / sigma_los**2)
         self.los_index = los_index
         self.node_height = float(node_height)
+        self.correction = correction
+        if correction is not None:
+            self._prior_logdet = np.array([np.linalg.slogdet(correction.precision[z])[1] for z in (0, 1)])
+        self.chunk = int(chunk)
         self.evaluations = 0
 
     @property
@@ -176,30 +263,111 @@ class NodeObjective:
         c = self.candidates_xyz(cands)
         return self.los_index.los(c[:, None, :], self.uav_xyz[None, :, :])
 
-    def values(self, cands, los: np.ndarray | None = None, cap: float | None = None) -> np.ndarray:
+    def values(self, cands, los: np.ndarray | None = None, cap: float | None = None,
+               flip: float | None = None) -> np.ndarray:
         """L*(c) for (C, 2) candidates; ``los`` (C, U) if already known.
 
         ``cap``: robust variant for ranking only, each point's misfit term n (mean - psi)^2 / sigma^2
-        truncated at n * cap (a misclassified measurement then costs at most ``cap`` instead of hundreds).
+        truncated at n * cap (a misclassified measurement then costs at most ``cap`` instead of hundreds),
+        and with ``flip`` at most its cost under the other class plus n * flip.
         """
         c = np.atleast_2d(np.asarray(cands, dtype=float))
-        if los is None:
-            los = self.los(c)
-        ground = np.hypot(c[:, None, 0] - self.points_xy[None, :, 0], c[:, None, 1] - self.points_xy[None, :, 1])
-        psi_n, psi_l = self.table.both(ground)
-        mis_l = self.count * self.inv_var[1] * (self.mean - psi_l) ** 2
-        mis_n = self.count * self.inv_var[0] * (self.mean - psi_n) ** 2
-        if cap is not None:
-            mis_l, mis_n = np.minimum(mis_l, self.count * cap), np.minimum(mis_n, self.count * cap)
+        out = np.empty(len(c))
+        for s in range(0, len(c), self.chunk):
+            part = slice(s, s + self.chunk)
+            out[part] = self._values(c[part], None if los is None else los[part], cap, flip)
         self.evaluations += len(c)
-        return np.where(los, self.base_los + mis_l, self.base_nlos + mis_n).sum(axis=1)
+        return out
 
     __call__ = values
 
+    def _residuals(self, c: np.ndarray):
+        ground = np.hypot(c[:, None, 0] - self.points_xy[None, :, 0], c[:, None, 1] - self.points_xy[None, :, 1])
+        if self.correction is None:
+            psi_n, psi_l = self.table.both(ground)
+            return (self.mean - psi_n, self.mean - psi_l), None
+        psi_n, psi_l, logd = self.table.with_log_distance(ground)
+        return (self.mean - psi_n, self.mean - psi_l), logd - X0
 
-def _pick_starts(cands: np.ndarray, vals: np.ndarray, n: int, separation: float) -> np.ndarray:
-    """Up to n best candidates, each at least ``separation`` from the ones already picked."""
+    def _values(self, c, los, cap, flip=None):
+        if los is None:
+            los = self.los(c)
+        (r_n, r_l), x = self._residuals(c)
+        log_ratio = self.base_los - self.scatter[1]  # count * log(sigma_LoS^2 / sigma_NLoS^2), LoS points only
+        extra = 0.0
+        if self.correction is None:
+            mis = (self.weight[0] * r_n**2, self.weight[1] * r_l**2)
+        else:
+            mis = []
+            for z, (mask, r) in enumerate(((~los, r_n), (los, r_l))):
+                coef, occam = self._correction(mask, r, x, z)
+                m = self.weight[z] * (r - coef[:, 0:1] - coef[:, 1:2] * x) ** 2
+                if cap is not None:
+                    # robust: refit the correction on the points it explains (one reweighting step), so a
+                    # few misclassified links near a building edge do not drag it
+                    coef, occam = self._correction(mask & (m <= self.count * cap), r, x, z)
+                    m = self.weight[z] * (r - coef[:, 0:1] - coef[:, 1:2] * x) ** 2
+                mis.append(m)
+                # the correction's prior cost c'Pc completes the marginal: R - t'(S+P)^-1 t = min_c |r - Xc|^2 + c'Pc
+                extra = extra + np.einsum("ci,ij,cj->c", coef, self.correction.precision[z], coef) + occam
+        # each point's cost under each class: misfit, within-point scatter, and the log-ratio term for LoS
+        cost_n = mis[0] + self.scatter[0]
+        cost_l = mis[1] + self.scatter[1] + log_ratio
+        cost = np.where(los, cost_l, cost_n)
+        if cap is not None:
+            cost = np.minimum(cost, np.where(los, self.scatter[1] + log_ratio, self.scatter[0]) + self.count * cap)
+            if flip is not None:  # the other class at a price: a link a few metres from a shadow edge
+                cost = np.minimum(cost, np.where(los, cost_n, cost_l) + self.count * flip)
+        return cost.sum(axis=1) + extra
+
+    def _correction(self, mask, r, x, z: int):
+        """Posterior-mean correction (a, b) per candidate for class z, and its Occam term."""
+        W = mask * self.weight[z]
+        Wx = W * x
+        s0, s1, s2 = W.sum(axis=1), Wx.sum(axis=1), (Wx * x).sum(axis=1)
+        t0, t1 = (W * r).sum(axis=1), (Wx * r).sum(axis=1)
+        P = self.correction.precision[z]
+        a11, a12, a22 = s0 + P[0, 0], s1 + P[0, 1], s2 + P[1, 1]
+        det = a11 * a22 - a12**2
+        coef = np.column_stack([(a22 * t0 - a12 * t1) / det, (a11 * t1 - a12 * t0) / det])
+        return coef, np.log(det) - self._prior_logdet[z]
+
+    def fit_chi2(self, cand) -> float:
+        """Reduced chi-square of the fit at one candidate: residual sum of squares over sigma^2, per measurement."""
+        c = np.atleast_2d(np.asarray(cand, dtype=float))[:1]
+        los = self.los(c)
+        (r_n, r_l), x = self._residuals(c)
+        total = 0.0
+        for z, (mask, r) in enumerate(((~los, r_n), (los, r_l))):
+            if self.correction is not None:
+                coef, _ = self._correction(mask, r, x, z)
+                r = r - coef[:, 0:1] - coef[:, 1:2] * x
+            total += float((mask * (self.weight[z] * r**2 + self.scatter[z])).sum())
+        return total / max(self.n_measurements, 1)
+
+
+def local_minima(grid: np.ndarray, vals: np.ndarray, step: float) -> np.ndarray:
+    """Which points of a regular grid (missing points allowed) are no worse than any of their 8 neighbours."""
+    ij = np.rint((grid - grid.min(axis=0)) / step).astype(int)
+    nx, ny = ij.max(axis=0) + 1
+    dense = np.full((nx + 2, ny + 2), np.inf)
+    dense[ij[:, 0] + 1, ij[:, 1] + 1] = np.where(np.isfinite(vals), vals, np.inf)
+    core = dense[1:-1, 1:-1]
+    ok = np.isfinite(core)
+    for di in (-1, 0, 1):
+        for dj in (-1, 0, 1):
+            if di or dj:
+                ok &= core <= dense[1 + di : nx + 1 + di, 1 + dj : ny + 1 + dj]
+    return ok[ij[:, 0], ij[:, 1]]
+
+
+def _pick_starts(cands: np.ndarray, vals: np.ndarray, n: int, separation: float,
+                 minima: np.ndarray | None = None) -> np.ndarray:
+    """Up to n best candidates, each at least ``separation`` from the ones already picked; with ``minima``,
+    local minima first (one start per basin: the best few points of one wide basin are no alternatives)."""
     order = np.argsort(vals, kind="stable")
+    if minima is not None:
+        order = np.concatenate([order[minima[order]], order[~minima[order]]])
     chosen: list[int] = []
     for i in order:
         if not np.isfinite(vals[i]):
@@ -211,55 +379,135 @@ def _pick_starts(cands: np.ndarray, vals: np.ndarray, n: int, separation: float)
     return cands[chosen]
 
 
-def localize_nodes(log, scenario, channel: LearnedChannel, config: LocalizeConfig = LocalizeConfig(),
-                   seed: int = 0, nodes=None) -> list[NodeEstimate]:
-    """Estimate the position of every unknown node (or of ``nodes``) from its measurements in ``log``."""
-    nodes = np.flatnonzero(~scenario.known) if nodes is None else np.asarray(nodes, dtype=np.int64).reshape(-1)
-    if len(nodes) == 0:
-        return []
-    points, count, mean, ss = log.point_statistics(nodes)
-    missing = [int(k) for k, c in zip(nodes, count.sum(axis=0)) if c == 0]
-    if missing:
-        raise LearningError(f"node {missing[0]} has no measurement: it cannot be localized (fly over the map first)")
-    altitude, hn = float(scenario.uav.altitude), float(scenario.node_height)
-    fmap = FeasibleMap(scenario.city, hn)
-    lx, ly = scenario.city.size
-    table = channel.table(altitude - hn, math.hypot(lx, ly) + 1.0, config.table_step)
+class GridLos:
+    """LoS from the coarse scan grid to UAV points, kept across calls: a log that grows by one flight only
+    costs the LoS of that flight's new points (a replanned flight over known points costs nothing)."""
+
+    def __init__(self, scenario, grid: np.ndarray):
+        self.scenario, self.grid = scenario, grid
+        self.grid_xyz = np.column_stack([grid, np.full(len(grid), float(scenario.node_height))])
+        self.index: dict[tuple[float, float], int] = {}
+        self.los = np.zeros((len(grid), 0), dtype=bool)
+
+    def columns(self, points: np.ndarray) -> np.ndarray:
+        """(G, U) LoS of every grid point to each of ``points`` (U, 2)."""
+        keys = [(float(x), float(y)) for x, y in points]
+        fresh = list(dict.fromkeys(k for k in keys if k not in self.index))
+        if fresh:
+            xyz = np.column_stack([np.asarray(fresh), np.full(len(fresh), float(self.scenario.uav.altitude))])
+            add = self.scenario.uav_los_index.los(self.grid_xyz[:, None, :], xyz[None, :, :])
+            for k in fresh:
+                self.index[k] = len(self.index)
+            self.los = np.concatenate([self.los, add], axis=1)
+        return self.los[:, [self.index[k] for k in keys]]
+
+
+class Localizer:
+    """Localizes unknown nodes from one log. What does not depend on the channel (per-point statistics, the
+    coarse scan grid and its LoS to every measurement point) is computed once and shared by every node
+    and by every round of the joint learner (and, through ``grid_los``, by later logs of the same run)."""
+
+    def __init__(self, log, scenario, config: LocalizeConfig = LocalizeConfig(), seed: int = 0, nodes=None,
+                 grid_los: GridLos | None = None):
+        nodes = np.flatnonzero(~scenario.known) if nodes is None else np.asarray(nodes, dtype=np.int64).reshape(-1)
+        self.nodes, self.config, self.seed, self.scenario = nodes, config, int(seed), scenario
+        self.altitude, self.node_height = float(scenario.uav.altitude), float(scenario.node_height)
+        self.fmap = FeasibleMap(scenario.uav_city, self.node_height)
+        if len(nodes) == 0:
+            return
+        self.points, self.count, self.mean, self.ss = log.point_statistics(nodes)
+        missing = [int(k) for k, c in zip(nodes, self.count.sum(axis=0)) if c == 0]
+        if missing:
+            raise LearningError(f"node {missing[0]} has no measurement: it cannot be localized (fly over the map first)")
+        if grid_los is None:
+            grid_los = GridLos(scenario, scan_grid(scenario, config, self.seed))
+        self.grid = grid_los.grid
+        self.grid_los = grid_los.columns(self.points)  # (G, U)
+
+    def run(self, channel: LearnedChannel, correction: CorrectionPrior | None = None,
+            previous: dict | None = None) -> list[NodeEstimate]:
+        """Every node's estimate; ``previous``: node -> an earlier (confident) estimate of it, searched from
+        as well as the scan's starts."""
+        if len(self.nodes) == 0:
+            return []
+        lx, ly = self.scenario.city.size
+        table = channel.table(self.altitude - self.node_height, math.hypot(lx, ly) + 1.0, self.config.table_step)
+        previous = previous or {}
+        return [self._one(col, int(k), table, channel, correction, previous.get(int(k)))
+                for col, k in enumerate(self.nodes)]
+
+    def _one(self, col: int, k: int, table: GainTable, channel: LearnedChannel, correction,
+             previous: np.ndarray | None = None) -> NodeEstimate:
+        config, fmap = self.config, self.fmap
+        t0 = time.perf_counter()
+        have = self.count[:, col] > 0
+        obj = NodeObjective(self.points, self.count[:, col], self.mean[:, col], self.ss[:, col], table,
+                            channel.sigma_los, channel.sigma_nlos, self.scenario.uav_los_index, self.altitude,
+                            self.node_height, correction, config.chunk)
+        scan = obj.values(self.grid, self.grid_los[:, have], cap=config.scan_cap, flip=config.scan_flip)
+        minima = local_minima(self.grid, scan, config.grid_step)
+        starts = _pick_starts(self.grid, scan, config.n_starts, config.start_separation, minima)
+        if previous is not None:  # an extra start: the basin it found before, whatever the scan ranks first
+            starts = np.vstack([np.asarray(previous, dtype=float)[None], starts])
+        rng = np.random.default_rng(np.random.SeedSequence([self.seed, k]))
+        n = config.pso.n_particles
+        lo, hi = np.zeros(2), np.asarray(self.scenario.city.size, dtype=float)
+        # zoom: local scans ever finer around each start (each grid is anchored at the best point so far,
+        # so it contains it); then one swarm, seeded at the best zoomed start, refines it
+        basins = []  # (zoomed point, exact value) per start
+        for s in starts:
+            half = config.grid_step
+            for level, step in enumerate(config.zoom):
+                local = fmap.grid(step, offset=s, lower=s - half, upper=s + half)
+                robust = level < config.robust_zoom
+                lv = obj.values(local, cap=config.scan_cap if robust else None, flip=config.scan_flip if robust else None)
+                s, half = local[int(np.argmin(lv))], step
+            basins.append((s, float(obj.values(s[None])[0])))
+        basins.sort(key=lambda b: b[1])
+        s, best_f = basins[0]
+        init = s + config.seed_spread * rng.standard_normal((n, 2))
+        init[0] = s
+        init = fmap.project(np.clip(init, lo, hi), np.repeat(s[None], n, axis=0))
+        res = pso(obj, lo, hi, rng, config.pso, init=init, constraint=fmap.project)
+        best_x, best_f = (res.x, res.f) if res.f < best_f else (s, best_f)
+        best_x = np.asarray(best_x, dtype=float).copy()
+        tempering = max(1.0, obj.fit_chi2(best_x))
+        # other basins enter the posterior where their weight is not negligible
+        others = [b for b, f in basins[1:] if (f - best_f) / (2.0 * tempering) < 30.0]
+        posterior = self._posterior(obj, scan, [best_x] + others, tempering)
+        return NodeEstimate(k, best_x, float(best_f), obj.n_measurements, seconds=time.perf_counter() - t0,
+                            uncertainty_m=posterior.rms_distance(best_x), posterior=posterior, tempering=tempering)
+
+    def _posterior(self, obj: NodeObjective, scan: np.ndarray, basins: list, tempering: float) -> NodePosterior:
+        """A fine local grid (exact objective) around the estimate and every other refined start, and the
+        scan's points farther than one grid step from all of them (robust objective, which never exceeds
+        the exact one: their weight errs on the broad side). One tempered weighting over all of them."""
+        g, step = self.config.grid_step, self.config.posterior_step
+        centers = [np.asarray(basins[0], dtype=float)]
+        for b in basins[1:]:
+            if all(math.dist(b, c) > g for c in centers):
+                centers.append(np.asarray(b, dtype=float))
+        local = np.vstack([self.fmap.grid(step, offset=c, lower=c - g, upper=c + g) for c in centers])
+        far = np.all([np.hypot(*(self.grid - c).T) > g for c in centers], axis=0)
+        points = np.vstack([self.grid[far], local])
+        values = np.concatenate([scan[far], obj.values(local)])
+        weights = posterior_weights(values, tempering)
+        half = np.concatenate([np.full(int(far.sum()), g / 2), np.full(len(local), step / 2)])
+        keep = weights > 1e-12 * weights.max()
+        return NodePosterior(points[keep], weights[keep] / weights[keep].sum(), half[keep])
+
+
+def scan_grid(scenario, config: LocalizeConfig, seed: int) -> np.ndarray:
+    """The coarse scan's feasible points; its offset is drawn from the seed (the truth is not on it by construction)."""
+    fmap = FeasibleMap(scenario.uav_city, scenario.node_height)
     rng_grid = np.random.default_rng(np.random.SeedSequence([int(seed), 0x5CA7]))
     grid = fmap.grid(config.grid_step, offset=config.grid_step * rng_grid.random(2))
     if len(grid) == 0:
         raise LearningError("no feasible node position on the map (every grid point is inside a building)")
-    # LoS from every coarse grid point to every measurement point: shared by all nodes.
-    uav = np.column_stack([points, np.full(len(points), altitude)])
-    grid_los = scenario.los_index.los(np.column_stack([grid, np.full(len(grid), hn)])[:, None, :], uav[None, :, :])
-    lo, hi = np.zeros(2), np.array([lx, ly], dtype=float)
-    out = []
-    for col, k in enumerate(nodes):
-        t0 = time.perf_counter()
-        have = count[:, col] > 0
-        obj = NodeObjective(points, count[:, col], mean[:, col], ss[:, col], table, channel.sigma_los,
-                            channel.sigma_nlos, scenario.los_index, altitude, hn)
-        scan = obj.values(grid, grid_los[:, have], cap=config.scan_cap)
-        starts = _pick_starts(grid, scan, config.n_starts, config.start_separation)
-        rng = np.random.default_rng(np.random.SeedSequence([int(seed), int(k)]))
-        best_x, best_f = starts[0], float(obj.values(starts[:1])[0])
-        n = config.pso.n_particles
-        for s in starts:
-            # zoom: local scans ever finer around the best point so far (each grid is anchored at that
-            # point, so it contains it), then a swarm seeded at the result
-            half = config.grid_step
-            for step in config.zoom:
-                local = fmap.grid(step, offset=s, lower=s - half, upper=s + half)
-                lv = obj.values(local)
-                s, half = local[int(np.argmin(lv))], step
-                if lv.min() < best_f:
-                    best_x, best_f = s, float(lv.min())
-            init = s + config.seed_spread * rng.standard_normal((n, 2))
-            init[0] = s
-            init = fmap.project(np.clip(init, lo, hi), np.repeat(s[None], n, axis=0))
-            res = pso(obj, lo, hi, rng, config.pso, init=init, constraint=fmap.project)
-            if res.f < best_f:
-                best_x, best_f = res.x, res.f
-        out.append(NodeEstimate(int(k), np.asarray(best_x, dtype=float).copy(), float(best_f), obj.n_measurements,
-                                seconds=time.perf_counter() - t0))
-    return out
+    return grid
+
+
+def localize_nodes(log, scenario, channel: LearnedChannel, config: LocalizeConfig = LocalizeConfig(),
+                   seed: int = 0, nodes=None, correction: CorrectionPrior | None = None) -> list[NodeEstimate]:
+    """Estimate the position of every unknown node (or of ``nodes``) from its measurements in ``log``."""
+    return Localizer(log, scenario, config, seed, nodes).run(channel, correction)
