@@ -2,11 +2,13 @@
 
     .venv/bin/python benchmarks/bench_map_dqn.py [--from DIR ...] [--out DIR] [--seeds 10] [--jobs 2]
         [--ablation-seeds 5] [--ablation-episodes 200] [--tuning DIR ...] [--skip solo,speed,ablation]
+        [--reuse FILE] [--json FILE]
 
 1. Sample efficiency, paper scenario: real episodes to 95 % of the optimum (median over seeds) for
    ``map-dqn``, ``dqn`` (one-hot state) and ``dqn-raw`` (raw state), read from a ``skyharvest reproduce``
    or sweep directories (``--from``), else swept here (300 real episodes, ``--seeds`` seeds, seed by
-   seed) into ``--out``/seed<k> (resumable; default ``runs/bench-map-dqn``). Targets: map-dqn median <= 0.7 x dqn median;
+   seed) into ``--out``/seed<k> (resumable; default ``runs/bench-map-dqn``). Also summarised on seeds
+   >= 3 alone (map-dqn's settings were chosen on seeds 0-2), and drawn: ``results/map_dqn_curves.png``. Targets: map-dqn median <= 0.7 x dqn median;
    map-dqn final score >= 0.98 (median).
 2. Speed: gradient steps per second of the map agent (and of the MLP DQN for reference) on a replay
    buffer filled by 100 real episodes of the untrained agent's exploration, one torch thread, best of 3;
@@ -19,7 +21,9 @@
 5. ``--tuning DIR ...``: summarise tuning sweeps (each a map-dqn sweep with its own config) as a log of
    what was tried: the config keys that differ from the defaults, real episodes to 95 % per seed.
 
-Writes ``benchmarks/results/map_dqn.json`` atomically and prints markdown tables. Nothing is asserted.
+Writes ``benchmarks/results/map_dqn.json`` atomically (after every part and every seed, ``complete``
+false until the end) and prints markdown tables. ``--reuse FILE`` takes the skipped parts from an
+earlier results file (recorded under ``reused``). Nothing is asserted.
 """
 
 from __future__ import annotations
@@ -39,6 +43,7 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 RESULTS = HERE / "results"
 METHODS = ("map-dqn", "dqn", "dqn-raw")
+TUNED_SEEDS = 3  # map-dqn's departures were chosen on seeds 0..2 of the paper scenario (README)
 
 # Ablation variants: overrides of the [map_dqn] settings.
 ABLATION = {
@@ -100,7 +105,21 @@ def _summary(dirs: list[Path]) -> dict:
     from skyharvest.experiments.report import load_runs
 
     runs = [r for d in dirs for r in load_runs(d) if r["method"] in METHODS and r["scenario_arg"] == "paper"]
-    return {"sweep_dirs": [str(d) for d in dirs], "summary": summarise_runs(runs)}
+    # map-dqn's settings were chosen on seeds 0-2 of this scenario: the other seeds on their own too
+    untuned = [r for r in runs if r["seed"] >= TUNED_SEEDS]
+    return {"sweep_dirs": [str(d) for d in dirs], "summary": summarise_runs(runs),
+            "summary_untuned_seeds": summarise_runs(untuned) if untuned else {}}
+
+
+def figure(dirs: list[Path], path: Path) -> None:
+    """The three baselines' curves (median and IQR over seeds), written atomically."""
+    from skyharvest.experiments.report import curves_frame, figure_curves, load_runs
+
+    runs = [r for d in dirs for r in load_runs(d) if r["method"] in METHODS and r["scenario_arg"] == "paper"]
+    fig = figure_curves(curves_frame(runs), "paper")
+    tmp = path.with_name(path.stem + ".tmp" + path.suffix)
+    fig.savefig(tmp, dpi=110)
+    os.replace(tmp, path)
 
 
 def _filled_method(name: str, episodes: int = 100):
@@ -208,6 +227,15 @@ def tables(res: dict) -> str:
         for m, v in s.items():
             lines.append(f"| {m} | {v['runs']} | {fmt(v['to95_median'])} [{fmt(v['to95_q25'])}–{fmt(v['to95_q75'])}]"
                          f" | {v['reached_95']}/{v['runs']} | {v['final_score_median']:.3f} / {v['final_score_min']:.3f} |")
+        u = se.get("summary_untuned_seeds") or {}
+        if u:
+            lines += ["", f"Seeds >= {TUNED_SEEDS} only (map-dqn was tuned on seeds 0..{TUNED_SEEDS - 1}):", "",
+                      "| method | runs | real episodes to 95 % (median [IQR]) | reached | final score (median / min) |",
+                      "|---|---:|---:|---:|---:|"]
+            for m, v in u.items():
+                lines.append(f"| {m} | {v['runs']} | {fmt(v['to95_median'])} [{fmt(v['to95_q25'])}–"
+                             f"{fmt(v['to95_q75'])}] | {v['reached_95']}/{v['runs']} | "
+                             f"{v['final_score_median']:.3f} / {v['final_score_min']:.3f} |")
         if "map-dqn" in s and "dqn" in s:
             ratio = s["map-dqn"]["to95_median"] / s["dqn"]["to95_median"]
             lines += ["", "| target | measured | met |", "|---|---:|:---:|",
@@ -255,6 +283,7 @@ def main(argv=None) -> int:
     ap.add_argument("--tuning", type=Path, nargs="*", default=[], help="tuning sweep directories to log")
     ap.add_argument("--skip", default="", help="comma-separated parts to skip: efficiency,speed,solo,ablation")
     ap.add_argument("--json", type=Path, default=RESULTS / "map_dqn.json")
+    ap.add_argument("--reuse", type=Path, help="an earlier results file: skipped parts are taken from it")
     args = ap.parse_args(argv)
 
     from skyharvest._io import atomic_write_json
@@ -263,6 +292,12 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     res: dict = {"benchmark": "map_dqn", "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
                  "machine": _machine()}
+    if args.reuse:
+        old = json.loads(args.reuse.read_text())
+        parts = {"speed": "speed", "solo": "solo", "efficiency": "sample_efficiency", "ablation": "ablation"}
+        res["reused"] = {"from": str(args.reuse), "created": old.get("created"), "machine": old.get("machine"),
+                         "parts": [parts[k] for k in sorted(skip & set(parts)) if parts[k] in old]}
+        res.update({p: old[p] for p in res["reused"]["parts"]})
 
     def save(final: bool = False) -> None:
         res["machine"]["load_average_end"] = list(os.getloadavg())
@@ -285,6 +320,7 @@ def main(argv=None) -> int:
             save()
 
         res["sample_efficiency"] = sample_efficiency(args.from_dirs, args.seeds, args.jobs, args.out, partial)
+        figure([Path(d) for d in res["sample_efficiency"]["sweep_dirs"]], RESULTS / "map_dqn_curves.png")
         save()
     if "ablation" not in skip:
         res["ablation"] = ablation(args.ablation_seeds, args.ablation_episodes, args.jobs, args.out)

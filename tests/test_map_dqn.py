@@ -264,3 +264,47 @@ def test_deployed_network_is_the_one_flown_and_scored():
     assert after == before and online != before
     before, after, online = flown["online"]
     assert after == online != before
+
+
+def test_state_keys_never_collide_at_full_and_empty_battery():
+    # cell p at b = 1 and cell p + 1 at b = 0 are different states: the per-state key must keep them apart
+    # (a key of p + b would merge them)
+    net = _net()
+    obs = torch.tensor([[0, 1.0], [1, 0.0], [4, 1.0], [5, 0.0], [5, 1.0]])
+    feats = torch.cat([net.branches["local"](net.local_maps[obs[:, 0].long()]),
+                       net.branches["global"](net.global_maps[obs[:, 0].long()])], dim=1)
+    ref = net.head(net.first(torch.cat([feats, obs[:, 1:]], dim=1)))
+    torch.testing.assert_close(net(obs), ref, rtol=1e-5, atol=1e-6)
+
+
+def test_default_map_agent_on_a_small_lattice_pads_its_global_map():
+    from skyharvest.agents.methods import RunContext, make_method
+
+    assert global_shape(4, 4, 3) == (3, 3) and global_shape(4, 4, 3, min_blocks=5) == (5, 5)
+    assert global_shape(13, 17, 3, min_blocks=5) == (9, 11)  # the paper lattice is wide enough already
+    sc = scenario_from_dict(tiny_scenario_dict(battery=6.0), origin="tiny6")
+    runner = make_method("map-dqn", RunContext(sc, 0, TrainConfig()))  # default: two 3 x 3 valid convolutions
+    maps = runner.encoder
+    assert maps.global_.shape == (16, 5, 5, 5) and maps.local.shape == (16, 5, 9, 9)
+    # cell (0, 0): the blocks two to its lower left lie wholly outside the map: pad values only
+    np.testing.assert_array_equal(maps.global_[0, :, 0, 0], maps.pad)
+    assert runner.agent.q(torch.tensor([[0.0, 1.0]])).shape == (1, 5)
+    bad = TrainConfig.from_dict({"map_dqn": {"local_size": 3}})  # 3 cells cannot take two 3 x 3 convolutions
+    with pytest.raises(SkyharvestError, match=r"\[map_dqn\].*local map of 3 x 3 cells is too small"):
+        make_method("map-dqn", RunContext(sc, 0, bad))
+
+
+def test_map_layers_read_the_uav_map_and_the_true_radio_map():
+    from skyharvest.agents.map_obs import known_city
+    from skyharvest.agents.methods import RunContext, make_method
+
+    sc = scenario_from_dict(tiny_scenario_dict(battery=6.0), origin="tiny6")
+    assert known_city(sc) is sc.uav_city is sc.city
+    assert len(sc.city.boxes) > 0
+    ctx = RunContext(sc, 0, TrainConfig.from_dict(TINY_MAP))
+    sc.__dict__["uav_city"] = City("no buildings", sc.city.size, np.zeros((0, 5)))  # the UAV's map, by hand
+    maps = make_method("map-dqn", ctx).encoder
+    truth, _ = map_layers(ctx.world, sc.city, maps.layers)
+    b, r = maps.layers.index("buildings"), maps.layers.index("radio")
+    assert truth[b].any() and not maps.maps[b].any()  # buildings: the UAV's map
+    np.testing.assert_array_equal(maps.maps[r], truth[r])  # radio: the true world (perfect knowledge)
