@@ -180,13 +180,14 @@ def solo(episodes: int = 300) -> dict:
     return {"real_episodes": episodes, **json.loads(done.stdout.strip().splitlines()[-1])}
 
 
-def ablation(seeds: int, episodes: int, jobs: int, out: Path) -> dict:
+def ablation(seeds: int, episodes: int, jobs: int, out: Path, variants: list[str] | None = None) -> dict:
     from skyharvest.agents.config import TrainConfig
     from skyharvest.experiments.report import load_runs
     from skyharvest.experiments.sweep import sweep
 
     out = {}
-    for variant, over in ABLATION.items():
+    for variant in variants or list(ABLATION):
+        over = ABLATION[variant]
         cfg = TrainConfig().to_dict()
         cfg["map_dqn"].update(over)
         d = out / "ablation" / variant
@@ -280,6 +281,7 @@ def main(argv=None) -> int:
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--ablation-seeds", type=int, default=5)
     ap.add_argument("--ablation-episodes", type=int, default=200)
+    ap.add_argument("--variants", default="", help=f"comma-separated ablation variants ({', '.join(ABLATION)}); all if empty")
     ap.add_argument("--tuning", type=Path, nargs="*", default=[], help="tuning sweep directories to log")
     ap.add_argument("--skip", default="", help="comma-separated parts to skip: efficiency,speed,solo,ablation")
     ap.add_argument("--json", type=Path, default=RESULTS / "map_dqn.json")
@@ -289,6 +291,9 @@ def main(argv=None) -> int:
     from skyharvest._io import atomic_write_json
 
     skip = {s.strip() for s in args.skip.split(",") if s.strip()}
+    unknown = [v for v in args.variants.split(",") if v and v not in ABLATION]
+    if unknown:
+        ap.error(f"--variants: unknown variant {unknown[0]!r} (choose from {', '.join(ABLATION)})")
     t0 = time.perf_counter()
     res: dict = {"benchmark": "map_dqn", "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
                  "machine": _machine()}
@@ -323,7 +328,8 @@ def main(argv=None) -> int:
         figure([Path(d) for d in res["sample_efficiency"]["sweep_dirs"]], RESULTS / "map_dqn_curves.png")
         save()
     if "ablation" not in skip:
-        res["ablation"] = ablation(args.ablation_seeds, args.ablation_episodes, args.jobs, args.out)
+        res["ablation"] = ablation(args.ablation_seeds, args.ablation_episodes, args.jobs, args.out,
+                                   [v for v in args.variants.split(",") if v] or None)
     if args.tuning:
         res["tuning"] = tuning_log(args.tuning)
     save(final=True)
