@@ -180,7 +180,7 @@ def solo(episodes: int = 300) -> dict:
     return {"real_episodes": episodes, **json.loads(done.stdout.strip().splitlines()[-1])}
 
 
-def ablation(seeds: int, episodes: int, jobs: int, out: Path, variants: list[str] | None = None) -> dict:
+def ablation(seeds: int, episodes: int, jobs: int, root: Path, variants: list[str] | None = None) -> dict:
     from skyharvest.agents.config import TrainConfig
     from skyharvest.experiments.report import load_runs
     from skyharvest.experiments.sweep import sweep
@@ -190,8 +190,8 @@ def ablation(seeds: int, episodes: int, jobs: int, out: Path, variants: list[str
         over = ABLATION[variant]
         cfg = TrainConfig().to_dict()
         cfg["map_dqn"].update(over)
-        d = out / "ablation" / variant
-        sweep(["paper"], ["map-dqn"], seeds, episodes, d, jobs=jobs, config=cfg, progress=True)
+        d = root / "ablation" / variant
+        sweep(["paper"], ["map-dqn"], seeds, episodes, d, jobs=jobs, config=cfg, progress=False)
         out[variant] = {"overrides": over, **summarise_runs(load_runs(d))["map-dqn"]}
         print(f"ablation {variant}: median real episodes to 95 % {out[variant]['to95_median']}", flush=True)
     return out
