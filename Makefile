@@ -53,7 +53,7 @@ bench-agents: setup   # real episodes to 95 %, 10 seeds (~25 min), and our DQN v
 	$(BIN)/python benchmarks/sample_efficiency.py
 	$(BIN)/python benchmarks/bench_dqn_sb3.py
 
-bench-map: setup      # map-based DQN vs standard DQN (10 seeds each), its speed, memory and ablation (long; --from DIR reuses a reproduce run)
+bench-map: setup      # map-dqn, dqn, dqn-raw (10 seeds each, ~45 min on one core), speed, memory, ablation (BENCH_MAP_ARGS="--from DIR" reuses a reproduce run)
 	$(BIN)/python benchmarks/bench_map_dqn.py $(BENCH_MAP_ARGS)
 
 bench-sweep: setup    # 1 vs 2 local workers (~3 min)
