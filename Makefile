@@ -5,7 +5,7 @@ BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.installed
 TORCH   := torch==2.13.0
 
-.PHONY: setup llvm demo test mutate bench bench-learn bench-agents bench-sweep bench-suite bench-generalize bench-raytraced study-raytraced bench-all clean
+.PHONY: setup llvm demo test mutate bench bench-learn bench-agents bench-map bench-sweep bench-suite bench-generalize bench-raytraced study-raytraced bench-all clean
 
 setup: $(STAMP)
 
@@ -53,6 +53,9 @@ bench-agents: setup   # real episodes to 95 %, 10 seeds (~25 min), and our DQN v
 	$(BIN)/python benchmarks/sample_efficiency.py
 	$(BIN)/python benchmarks/bench_dqn_sb3.py
 
+bench-map: setup      # map-dqn, dqn, dqn-raw (10 seeds each, ~45 min on one core), speed, memory, ablation (BENCH_MAP_ARGS="--from DIR" reuses a reproduce run)
+	$(BIN)/python benchmarks/bench_map_dqn.py $(BENCH_MAP_ARGS)
+
 bench-sweep: setup    # 1 vs 2 local workers (~3 min)
 	$(BIN)/python benchmarks/sweep_speedup.py
 
@@ -68,7 +71,7 @@ bench-raytraced: setup   # ray-traced paper world: cold build, build from the ca
 study-raytraced: setup   # four methods x 10 seeds on the ray-traced paper scenario, with map errors (hours)
 	$(BIN)/python benchmarks/raytraced_study.py --out results/raytraced-study
 
-bench-all: bench bench-learn bench-agents bench-sweep bench-suite
+bench-all: bench bench-learn bench-agents bench-map bench-sweep bench-suite
 
 clean:
 	rm -rf $(VENV) build *.egg-info src/*.egg-info mutants

@@ -15,9 +15,9 @@ def count_episode(agent, t: int) -> int:
     counts real and simulated episodes alike, so every increment of t is checked, the real one included
     (line 37 sits in the simulated loop only because that is where theta changes: checking line 5 too
     keeps the interval exactly N_target instead of skipping the multiples a real episode reaches).
-    Returns the new t.
+    With soft target updates (``tau > 0``, the map-based agent) there is no hard sync. Returns the new t.
     """
     t += 1
-    if t % agent.cfg.target_sync == 0:
+    if agent.cfg.tau == 0 and t % agent.cfg.target_sync == 0:
         agent.sync_target()
     return t
