@@ -4,6 +4,7 @@ VENV    := .venv
 BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.installed
 TORCH   := torch==2.13.0
+TEST_WORKERS ?= 2
 
 .PHONY: setup llvm demo test mutate bench bench-learn bench-agents bench-map bench-sweep bench-suite bench-generalize bench-raytraced study-raytraced bench-all clean
 
@@ -31,8 +32,8 @@ llvm:
 demo: setup
 	$(BIN)/skyharvest reproduce --quick --out results/demo
 
-test: setup
-	$(BIN)/python -m pytest -q
+test: setup             # the suite on TEST_WORKERS processes (pytest-xdist; one per core here), a file per worker
+	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile
 
 # Mutation testing ([tool.mutmut] in pyproject.toml); hours of CPU for every module: MUTANTS="glob ..." picks
 # mutants by name (e.g. MUTANTS="skyharvest.vector_env*"), results in mutants/ (`mutmut results`).
