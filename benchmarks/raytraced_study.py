@@ -74,7 +74,8 @@ def write_scenarios(folder: Path, levels: list[str]) -> dict[str, str]:
 
 def diagnose(scenario_path: str, seeds: int) -> dict:
     """Learning alone (5 random safe flights): channel RMSE vs the ray-traced truth, localization errors, and
-    the localization again with the misfit-sigma prototype (learn/residual.py) on the same measurements."""
+    the anchors-only localization with the misfit sigmas (learn/residual.py) on the same measurements (the
+    default joint learner already localizes with them)."""
     from skyharvest.learn.channel_net import anchor_training_set
     from skyharvest.learn.learned_world import run_pipeline
     from skyharvest.learn.localize import localize_nodes

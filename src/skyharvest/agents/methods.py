@@ -354,8 +354,7 @@ class ModelAidedPlanning(_ModelAided):
 
     def real_episode(self, e: int) -> None:
         if self._learn_prior(e):  # a prior campaign: fly the optimum of its learned world first
-            self.plan = optimal_plan(self.learned_world, self.ctx.safety).actions
-            self._plan_exploration()
+            self._replan()
         self.info = {"explored": self.plan is not None and self.explore_plan is not None}
         if self.plan is None:
             self.ctx.fly_real(lambda o: self.rng.choice(np.flatnonzero(self.ctx.real_env.safe_action_mask())),
@@ -363,6 +362,10 @@ class ModelAidedPlanning(_ModelAided):
         else:
             self._fly_plan(self.explore_plan if self.explore_plan is not None else self.plan, self._log_step(e))
         self._learn()
+        self._replan()
+
+    def _replan(self) -> None:
+        """The learned world's optimum, and the next real flight while that world is uncertain."""
         self.plan = optimal_plan(self.learned_world, self.ctx.safety).actions
         self._plan_exploration()
 

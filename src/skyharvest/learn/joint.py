@@ -39,7 +39,7 @@ from .channel_data import anchor_training_set, concatenate, node_training_set
 from .channel_net import ChannelNetConfig, LearnedChannel, train_channel
 from .localize import GridLos, Localizer, LocalizeConfig, NodeEstimate
 from .priors import ChannelPrior, CorrectionPrior
-from .residual import misfit_sigmas, with_misfit_sigmas
+from .residual import with_misfit_sigmas
 
 
 @dataclass(frozen=True)
@@ -101,9 +101,9 @@ def learn_jointly(log, scenario, channel_config: ChannelNetConfig = ChannelNetCo
         channel = train_channel(data, sl, sn, channel_config, init=channel, prior=prior)
         fits.append({"labelled": [int(k) for k in nodes], "warm_start": channel.info["warm_start"],
                      "iterations": channel.info["iterations"]})
-        if joint.misfit_sigma:
-            fits[-1]["misfit_db"] = misfit_sigmas(data, channel)
         searched = with_misfit_sigmas(channel, data) if joint.misfit_sigma else channel
+        if joint.misfit_sigma:
+            fits[-1]["misfit_db"] = searched.info["misfit_db"]
         correction = CorrectionPrior.from_data(data, searched.sigma_los, searched.sigma_nlos, prior)
         new = localizer.run(searched, correction, previous=starts)
         rounds += 1
