@@ -104,6 +104,42 @@ def write_tiny(tmp_path: Path, name="tiny.toml", **kw) -> str:
     return str(p)
 
 
+def ground_links(ground, height: float):
+    """(distance, elevation) of the links from a node at the origin to a UAV ``height`` m up at each ground
+    distance (channel-network tests, which query the network along one line)."""
+    from skyharvest.channel import link_geometry
+
+    ground = np.asarray(ground, dtype=float)
+    return link_geometry(np.column_stack([ground, np.zeros_like(ground), np.full_like(ground, height)]), np.zeros(3))
+
+
+def noise_free_training_set(scenario, n: int, max_ground: float, max_distance: float, height: float):
+    """Exact mean gains of ``scenario``'s channel at n random ground distances in [0, max_ground], a random
+    half in LoS, as a training set queried out to ``max_distance``."""
+    from skyharvest.learn.channel_data import TrainingSet
+
+    rng = np.random.default_rng(0)
+    ground = rng.uniform(0.0, max_ground, n)
+    los = rng.random(n) < 0.5
+    d, phi = ground_links(ground, height)
+    data = TrainingSet.from_measurements(d, phi, los, scenario.channel.mean_gain_db(d, phi, los))
+    data.extent = (height, max_distance, height)
+    return data
+
+
+def measured_links(scenario, log, node: int, candidate):
+    """The raw measurements of ``node`` in ``log`` as if the node stood at ``candidate``: gains, and per
+    measurement the link's distance, elevation and LoS by the slab oracle (brute-force objectives)."""
+    from skyharvest.channel import link_geometry
+    from skyharvest.geometry import los_reference
+
+    xy, _, g = log.select([node])
+    uav = np.column_stack([xy, np.full(len(xy), scenario.uav.altitude)])
+    at = np.tile([candidate[0], candidate[1], scenario.node_height], (len(xy), 1))
+    d, phi = link_geometry(uav, at)
+    return g, d, phi, los_reference(scenario.city.boxes, at, uav)
+
+
 @pytest.fixture(scope="session")
 def tiny():
     return scenario_from_dict(tiny_scenario_dict(), origin="tiny")

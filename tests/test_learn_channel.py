@@ -13,24 +13,20 @@ from skyharvest.learn.channel_net import (ChannelNetConfig, LearnedChannel, Trai
                                           nll_eq16, train_channel)
 from skyharvest.learn.log import MeasurementLog
 
+from conftest import ground_links, noise_free_training_set
+
 SL, SN = math.sqrt(2.0), math.sqrt(5.0)
 H = 60.0
 
 
 def geometry(ground):
-    ground = np.asarray(ground, dtype=float)
-    return link_geometry(np.column_stack([ground, np.zeros_like(ground), np.full_like(ground, H)]), np.zeros(3))
+    return ground_links(ground, H)
 
 
 @pytest.fixture(scope="module")
 def noise_free(paper):
     """A network trained on exact mean gains of the true segmented channel, both classes, 0-500 m ground."""
-    rng = np.random.default_rng(0)
-    ground = rng.uniform(0.0, 500.0, 600)
-    los = rng.random(600) < 0.5
-    d, phi = geometry(ground)
-    data = TrainingSet.from_measurements(d, phi, los, paper.channel.mean_gain_db(d, phi, los))
-    data.extent = (H, 600.0, H)
+    data = noise_free_training_set(paper, 600, 500.0, 600.0, H)
     return train_channel(data, SL, SN, ChannelNetConfig(seed=0))
 
 

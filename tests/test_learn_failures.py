@@ -10,7 +10,6 @@ import numpy as np
 import pytest
 
 import skyharvest.learn.channel_net as cn
-from skyharvest.channel import link_geometry
 from skyharvest.city import City
 from skyharvest.errors import LearningError
 from skyharvest.learn.channel_net import ChannelNetConfig, GainTable, TrainingSet, train_channel
@@ -18,24 +17,19 @@ from skyharvest.learn.localize import LocalizeConfig, NodeObjective, _pick_start
 from skyharvest.learn.log import MeasurementLog
 from skyharvest.learn.pso import PSOConfig, pso
 
+from conftest import ground_links, noise_free_training_set
+
 SL, SN, H = math.sqrt(2.0), math.sqrt(5.0), 60.0
 
 
 def _geometry(ground):
-    ground = np.asarray(ground, dtype=float)
-    return link_geometry(np.column_stack([ground, np.zeros_like(ground), np.full_like(ground, H)]), np.zeros(3))
+    return ground_links(ground, H)
 
 
 @pytest.fixture(scope="module")
 def noise_free_set(paper):
     """Exact mean gains of the true channel, both classes, ground distances 0-400 m."""
-    rng = np.random.default_rng(0)
-    ground = rng.uniform(0.0, 400.0, 300)
-    los = rng.random(300) < 0.5
-    d, phi = _geometry(ground)
-    data = TrainingSet.from_measurements(d, phi, los, paper.channel.mean_gain_db(d, phi, los))
-    data.extent = (H, 500.0, H)
-    return data
+    return noise_free_training_set(paper, 300, 400.0, 500.0, H)
 
 
 def _rmse(ch, paper, ground=np.linspace(0.0, 400.0, 101)):

@@ -7,7 +7,6 @@ import math
 import numpy as np
 import pytest
 
-from skyharvest.channel import link_geometry
 from skyharvest.city import City
 from skyharvest.geometry import los_reference
 from skyharvest.learn.channel_data import TrainingSet
@@ -19,6 +18,8 @@ from skyharvest.learn.localize import FeasibleMap, NodeObjective, NodePosterior,
 from skyharvest.learn.log import MeasurementLog
 from skyharvest.learn.priors import ChannelPrior, CorrectedChannel, CorrectionPrior
 from skyharvest.world import World
+
+from conftest import measured_links
 
 
 class _NoiseFree:
@@ -47,13 +48,9 @@ def test_marginal_objective_matches_a_brute_force_over_raw_measurements(paper):
     rng = np.random.default_rng(1)
     cands = np.vstack([paper.nodes_xy[k], rng.uniform([0, 0], paper.city.size, (4, 2))])
     fast = obj.values(cands)
-    xy, _, g = log.select([k])
     sl2, sn2 = channel.sigma_los**2, channel.sigma_nlos**2
     for c, f in zip(cands, fast):
-        uav = np.column_stack([xy, np.full(len(xy), paper.uav.altitude)])
-        node = np.tile([c[0], c[1], paper.node_height], (len(xy), 1))
-        w = los_reference(paper.city.boxes, node, uav)
-        d, phi = link_geometry(uav, node)
+        g, d, phi, w = measured_links(paper, log, k, c)
         r = g - channel.mean_gain_db(d, phi, w)
         want = math.log(sl2 / sn2) * w.sum()
         for z, s2 in ((0, sn2), (1, sl2)):

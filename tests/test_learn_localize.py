@@ -14,6 +14,8 @@ from skyharvest.learn.localize import FeasibleMap, NodeObjective, localize_nodes
 from skyharvest.learn.log import MeasurementLog
 from skyharvest.world import World
 
+from conftest import measured_links
+
 
 class _NoiseFree:
     """The true mean gains with zero shadowing: measurements equal the mean gain exactly."""
@@ -91,13 +93,9 @@ def test_objective_matches_eq18_by_brute_force(paper):
     rng = np.random.default_rng(1)
     cands = np.vstack([paper.nodes_xy[k], rng.uniform([0, 0], paper.city.size, (5, 2))])
     fast = obj.values(cands)
-    xy, _, g = log.select([k])
     sl2, sn2 = channel.sigma_los**2, channel.sigma_nlos**2
     for c, f in zip(cands, fast):
-        uav = np.column_stack([xy, np.full(len(xy), paper.uav.altitude)])
-        node = np.tile([c[0], c[1], paper.node_height], (len(xy), 1))
-        w = los_reference(paper.city.boxes, node, uav)
-        d, phi = link_geometry(uav, node)
+        g, d, phi, w = measured_links(paper, log, k, c)
         psi = channel.mean_gain_db(d, phi, w)
         want = (math.log(sl2 / sn2) * w.sum() + ((g - psi) ** 2 / np.where(w, sl2, sn2)).sum())
         assert f == pytest.approx(want, rel=1e-6)
