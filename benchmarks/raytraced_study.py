@@ -10,13 +10,14 @@ so the truth is no longer inside it. Map-error levels make the UAV's 3D map wron
 one fixed draw per level, seed 0; the truth is the same ray-traced world at every level):
 
     none: the true city    low: height sd 2 m, 5 % missing, 5 % phantoms
-    mid:  5 m, 10 %, 10 %   high: 10 m, 20 %, 20 %
+    mid:  5 m, 10 %, 10 %   high: 10 m, 20 %, 20 %    (default --levels none,mid,high)
 
 Steps (each resumable; rerunning skips what is done):
 1. write the scenario files into OUT/scenarios/ and trace the ray-traced world once (the on-disk cache
    then serves every run);
-2. the sweep (``experiments.sweep``) of the four methods x seeds x levels into OUT/sweep; every score is the
-   docs/model.md section 8 evaluation in the true, ray-traced world over its own DP optimum;
+2. one sweep (``experiments.sweep``) per method, seeds x levels, into OUT/sweep/METHOD (standard DQN reads no
+   map, so it runs at the first level only); every score is the docs/model.md section 8 evaluation in the
+   true, ray-traced world over its own DP optimum;
 3. learning diagnostics per level: ``run_pipeline`` with 5 random flights, the learned channel's RMSE
    against the ray-traced gains (LoS / NLoS by the true class) and the localization errors: where the
    model-aided methods lose (the NLoS fit, the map);
@@ -46,6 +47,7 @@ import numpy as np
 
 HERE = Path(__file__).resolve().parent
 METHODS = ("model-aided", "model-aided-dp", "map-dqn", "dqn")
+MAP_FREE = ("dqn",)  # reads no map: its runs are the same at every map-error level, so run once
 EPISODES = "model-aided=20,model-aided-dp=20,map-dqn=300,dqn=300"
 LEVELS = {
     "none": None,
@@ -192,6 +194,9 @@ def markdown(summary: list[dict], diagnostics: dict, optimum: float) -> str:
                          f"{d['loc_error_median_m']:.2f} / {d['loc_error_max_m']:.1f} m, {d['loc_error_beyond_10m']}/"
                          f"{d['estimates']} | {d['misfit_loc_error_median_m']:.2f} / {d['misfit_loc_error_max_m']:.1f} m, "
                          f"{d['misfit_loc_error_beyond_10m']}/{d['estimates']} |")
+    free = sorted({r["method"] for r in summary} & set(MAP_FREE))
+    if free:
+        lines += ["", f"{', '.join(free)} reads no map, so its runs (at the first level) hold at every map-error level."]
     dp = [r for r in summary if r["level"] == "none" and r["method"] == "model-aided-dp"]
     if dp:
         ok = dp[0]["score_at_5_median"] >= 0.95
@@ -207,7 +212,7 @@ def main(argv=None) -> int:
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--methods", default=",".join(METHODS))
     ap.add_argument("--real-episodes", default=EPISODES)
-    ap.add_argument("--levels", default=",".join(LEVELS))
+    ap.add_argument("--levels", default="none,mid,high")
     ap.add_argument("--diagnose-seeds", type=int, default=3)
     ap.add_argument("--figure", type=Path, default=None, help="radio-map figure (default OUT/radio_map.png)")
     ap.add_argument("--figure-node", type=int, default=4)
@@ -239,10 +244,13 @@ def main(argv=None) -> int:
     print(f"ray-traced world: {build_s:.1f} s ({truth.channel.last_build}), optimum {optimum:.4f}", flush=True)
 
     cfg = load_train_config(args.config).to_dict()
-    counts = sweep([paths[lv] for lv in levels], methods, args.seeds, args.real_episodes, args.out / "sweep",
-                   jobs=args.jobs, config=cfg, progress=True)
-    print(f"sweep: {counts}", flush=True)
-    runs = [r for r in load_runs(args.out / "sweep") if r["scenario_arg"] in level_of]
+    counts, runs = {}, []
+    for method in methods:  # one sweep per method: a map-free method runs at the first level only
+        lv_m = levels[:1] if method in MAP_FREE else levels
+        counts[method] = sweep([paths[lv] for lv in lv_m], [method], args.seeds, args.real_episodes,
+                               args.out / "sweep" / method, jobs=args.jobs, config=cfg, progress=True)
+        print(f"sweep {method}: {counts[method]}", flush=True)
+        runs += [r for r in load_runs(args.out / "sweep" / method) if r["scenario_arg"] in level_of]
     summary = summarise(runs, level_of)
 
     diagnostics = {}

@@ -9,9 +9,13 @@ from skyharvest.agents.config import TrainConfig
 from skyharvest.agents.dqn import DQNAgent
 from skyharvest.agents.evaluate import evaluate_actions
 from skyharvest.agents.methods import ModelAidedDQN, ModelAidedPlanning, RunContext
-from skyharvest.agents.simulate import relabel, train_until_near_optimal
+from skyharvest.agents.simulate import demonstration, relabel, train_until_near_optimal
 from skyharvest.env import DataHarvestEnv
-from skyharvest.planner import fly
+from skyharvest.learn.learned_world import fly_random_safe
+from skyharvest.learn.learner import WorldLearner
+from skyharvest.learn.log import MeasurementLog
+from skyharvest.planner import fly, optimal_plan, trajectory_of
+from skyharvest.safety import SafetyController
 from skyharvest.scenario import load_scenario
 from skyharvest.vector_env import VectorHarvest
 from skyharvest.world import ACTIONS
@@ -127,3 +131,54 @@ def test_exploring_real_flight_is_the_sampled_worlds_plan(tiny):
     K = len(tiny.nodes_xy)
     ends = flown.reshape(len(plan), S, K, 2)[:, -1, 0]  # last sample of each step
     np.testing.assert_allclose(ends, starts + ACTIONS[f.executed] * tiny.uav.step)
+
+
+def test_demonstration_is_the_optimal_flight(paper):
+    """The demonstration's rewards add up to the DP optimum (the value table, not a re-flight), its states
+    are the plan's trajectory, and only its last transition is terminal."""
+    world = paper.world()
+    vec = VectorHarvest(world, 4, 1.0, "expected")
+    plan = optimal_plan(world, vec.safety)
+    obs, action, reward, next_obs, terminal = demonstration(vec, plan.actions)
+    assert reward.sum() == pytest.approx(plan.expected_data, rel=1e-9)
+    np.testing.assert_array_equal(action, plan.actions)
+    p, b = vec.decode(obs)
+    np.testing.assert_allclose(world.lattice.positions[p], trajectory_of(world, plan.actions)[:-1])
+    p_next, b_next = vec.decode(next_obs)
+    np.testing.assert_array_equal(p[1:], p_next[:-1])
+    assert p_next[-1] == world.lattice.end_index and b_next[-1] == 0 and b[0] == world.battery_half
+    np.testing.assert_array_equal(terminal, [0.0] * (len(action) - 1) + [1.0])
+
+
+def test_adaptive_training_replays_the_demonstration_every_batch(tiny):
+    world = tiny.world()
+    vec = _CountingVec(world, 16, 1.0, "expected", np.random.default_rng(0))
+    agent = DQNAgent(3, TrainConfig().dqn, 0)
+    obs, action, reward, next_obs, terminal = demonstration(vec, optimal_plan(world, vec.safety).actions)
+    marked = (obs, action, np.full_like(reward, -999.0), next_obs, terminal)  # a reward no episode earns
+    buf = ReplayBuffer(5000, 3)
+    train_until_near_optimal(agent, vec, buf, [], 0, lambda o: o, _Counter(vec, 48), 1.0, 0, 400, 0.01, marked)
+    assert int((buf.reward[:len(buf)] == -999.0).sum()) == 3 * len(action)  # one copy per batch of 16
+
+
+def test_posterior_expected_plan_is_best_on_average_over_the_draws(round_trip):
+    """The plan of ``expected_world`` maximises the mean, over the most likely world and the same draws, of
+    each world's own expected data of a flight (docs/model.md section 8 flown per world): no candidate plan
+    (the most likely world's optimum, each draw's optimum) does better on that average."""
+    world = round_trip.world()
+    log = MeasurementLog.for_scenario(round_trip)
+    fly_random_safe(world, log, flights=1, seed=2)
+    learner = WorldLearner(round_trip, seed=0)
+    learner.update(log)
+    assert learner.expected_world(np.random.default_rng(7), 0).step_data.tobytes() == \
+        learner.world().step_data.tobytes()
+    mean_world = learner.expected_world(np.random.default_rng(7), 6)
+    rng = np.random.default_rng(7)
+    worlds = [learner.world()] + [learner.sample_world(rng) for _ in range(6)]
+    safety = SafetyController(world.lattice, world.battery_half)
+    average = lambda actions: np.mean([fly(w, actions, safety).expected_data for w in worlds])  # noqa: E731
+    best = optimal_plan(mean_world, safety)
+    assert average(best.actions) == pytest.approx(best.expected_data, rel=1e-9)
+    candidates = [optimal_plan(w, safety).actions for w in worlds]
+    assert max(average(c) for c in candidates) <= average(best.actions) + 1e-9
+    assert len({tuple(c) for c in candidates}) > 1  # the draws really disagree

@@ -36,7 +36,11 @@ class VectorHarvest:
         return self.obs()
 
     def obs(self) -> np.ndarray:
-        return obs_of(self._obs_xy, self.p, self.b, self.world.battery_half)
+        return self.obs_at(self.p, self.b)
+
+    def obs_at(self, p, b) -> np.ndarray:
+        """The observations of lattice indices ``p`` and half-unit batteries ``b``."""
+        return obs_of(self._obs_xy, p, b, self.world.battery_half)
 
     def safe_mask(self) -> np.ndarray:
         return self.safety.safe[self.p, self.b]

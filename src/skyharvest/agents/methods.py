@@ -37,7 +37,7 @@ from .features import ObsEncoder
 from .map_features import MapObsEncoder
 from .map_obs import MapObservation, known_city
 from .schedules import count_episode, epsilon
-from .simulate import relabel, train_in_world, train_until_near_optimal, update_from
+from .simulate import demonstration, relabel, train_in_world, train_until_near_optimal, update_from
 
 METHODS = ("model-aided", "dqn", "dqn-raw", "map-dqn", "map-dqn-mlp", "model-aided-dp")
 OBS_DIM = 3  # the environment's observation [x/Lx, y/Ly, b/b_max]
@@ -319,12 +319,13 @@ class ModelAidedDQN(_ModelAided, _DQNMethod):
             sims = m.sim_episodes
         else:
             world = self.learned_world
-            optimum = optimal_plan(world, vec.safety).expected_data
+            best = optimal_plan(world, vec.safety)
             value = lambda: fly(world, greedy_rollout(  # noqa: E731
                 lambda o: self.agent.greedy(self.encoder(o)), world, vec.safety), vec.safety).expected_data
+            demo = demonstration(vec, best.actions) if m.sim_demonstrations else None
             self.t, sims = train_until_near_optimal(self.agent, vec, self.sim_buffer, [self.real_buffer], self.t,
-                                                    self.encoder, value, optimum, m.sim_min_episodes,
-                                                    m.sim_max_episodes, m.sim_tolerance)
+                                                    self.encoder, value, best.expected_data, m.sim_min_episodes,
+                                                    m.sim_max_episodes, m.sim_tolerance, demo)
         self.info["sim_episodes"] = int(sims)
         self._plan_exploration()
 
@@ -365,8 +366,11 @@ class ModelAidedPlanning(_ModelAided):
         self._replan()
 
     def _replan(self) -> None:
-        """The learned world's optimum, and the next real flight while that world is uncertain."""
-        self.plan = optimal_plan(self.learned_world, self.ctx.safety).actions
+        """The optimum of the posterior-expected world (``model.plan_samples``; 0: the most likely world's
+        optimum), and the next real flight while the world is uncertain."""
+        rng = np.random.default_rng([self.ctx.seed, 4, self.learner.updates])  # a pure function of the update
+        world = self.learner.expected_world(rng, self.ctx.cfg.model.plan_samples)
+        self.plan = optimal_plan(world, self.ctx.safety).actions
         self._plan_exploration()
 
     def evaluation_actions(self) -> list[int]:

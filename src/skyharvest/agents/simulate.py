@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..vector_env import VectorHarvest
+from ..world import COST_HALF
 from .buffers import ReplayBuffer, sample_union
 from .dqn import DQNAgent
 from .schedules import count_episode, epsilon
@@ -29,17 +30,40 @@ def relabel(buffer: ReplayBuffer, vec: VectorHarvest) -> None:
         buffer.reward[:n] = vec.expected_reward(p, b, buffer.action[:n])
 
 
+def demonstration(vec: VectorHarvest, actions) -> tuple[np.ndarray, ...]:
+    """The transitions (obs, action, reward, next_obs, terminal) of flying ``actions`` from the start in
+    ``vec``'s world with expected rewards: a simulated episode, only not an epsilon-greedy one."""
+    w = vec.world
+    p, b = w.lattice.start_index, w.battery_half
+    ps, bs = [], []
+    for a in actions:
+        ps.append(p)
+        bs.append(b)
+        _, a_exec = vec.shield(np.array([p]), np.array([b]), np.array([a]))
+        p, b = int(w.lattice.neighbor[p, a_exec[0]]), b - int(COST_HALF[a_exec[0]])
+    ps, bs, a = np.array(ps), np.array(bs), np.asarray(actions, dtype=int)
+    nxt_p = np.r_[ps[1:], p]
+    nxt_b = np.r_[bs[1:], b]
+    return (vec.obs_at(ps, bs), a, vec.expected_reward(ps, bs, a),
+            vec.obs_at(nxt_p, nxt_b), (nxt_b == 0).astype(np.float32))
+
+
 def train_until_near_optimal(agent: DQNAgent, vec: VectorHarvest, sim_buffer: ReplayBuffer,
                              extra_buffers: list[ReplayBuffer], t0: int, encode, greedy_value, optimum: float,
-                             min_episodes: int, max_episodes: int, tolerance: float) -> tuple[int, int]:
+                             min_episodes: int, max_episodes: int, tolerance: float,
+                             demo: tuple[np.ndarray, ...] | None = None) -> tuple[int, int]:
     """Simulated training in batches of ``vec.n`` episodes until the greedy flight's value in the world
     (``greedy_value()``) is within ``tolerance`` of its optimum, between ``min_episodes`` and
-    ``max_episodes``. Returns the new t and the simulated episodes run."""
+    ``max_episodes``. ``demo``: transitions (``demonstration``) added to the simulated buffer before every
+    batch, so the optimum's path is in the replay however rarely epsilon-greedy flies it. Returns the new t
+    and the simulated episodes run."""
     t, done = t0, 0
     target = (1.0 - tolerance) * optimum
     while done < max_episodes:
         if done >= min_episodes and greedy_value() >= target:
             break
+        if demo is not None:
+            sim_buffer.add(*demo)
         n = min(vec.n, max_episodes - done)
         t = train_in_world(agent, vec, n, sim_buffer, extra_buffers, t, encode)
         done += n

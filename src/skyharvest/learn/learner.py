@@ -12,6 +12,7 @@ of ``ChannelNetConfig`` (except ``seed``: the learner's seed is used), ``Localiz
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 
 import numpy as np
@@ -197,3 +198,23 @@ class WorldLearner:
             channel = CorrectedChannel(channel, draw)
         return World.from_scenario(self.scenario, nodes_xy=nodes, channel=channel, name="posterior sample",
                                    uav_map=True)
+
+    def expected_world(self, rng: np.random.Generator, samples: int):
+        """The most likely world with its step data averaged over it and ``samples`` posterior draws.
+
+        A trajectory's expected data is a sum of step data, so the DP optimum of this world maximises the
+        posterior-expected data (under the draws): a plan that does not bet on one estimate of a poorly
+        seen node, whose most likely position can jump from one flight to the next.
+        """
+        world = self.world()
+        if world is None:
+            raise LearningError("no learned world yet: update the learner first")
+        if samples <= 0:
+            return world
+        total = world.step_data.copy()
+        for _ in range(samples):
+            total += self.sample_world(rng).step_data
+        mean = copy.copy(world)
+        mean.step_data = total / (samples + 1)
+        mean.name = "posterior-expected world"
+        return mean
