@@ -9,8 +9,8 @@
    default settings, through ``skyharvest.experiments.sweep`` (resumable: rerunning skips finished runs;
    ``--backend ray`` for a cluster), and standard DQN on the first ``--dqn-scenarios`` scenarios (seed 0,
    ``--dqn-episodes``, default 300) for context.
-3. Localization after 5 random safe flights (``run_pipeline``) on every scenario and seed (cached per
-   run in OUT/localization/).
+3. Alongside the DQN runs (half the jobs each): localization after 5 random safe flights (``run_pipeline``)
+   on every scenario and seed (cached per run in OUT/localization/).
 4. Summarises against the targets: planning reaches 95 % of the optimum within 3 real episodes in >= 95 %
    of runs, model-aided DQN within 10 in >= 90 %; localization median <= 3 m and 90th percentile
    <= 15 m; per-tag rates; worst final scores; wall time (target: the whole benchmark <= 45 min here).
@@ -170,17 +170,29 @@ def main(argv=None) -> int:
           f"model-aided-dp={args.dp_episodes},model-aided={args.ma_episodes}", args.out / "sweep",
           backend=args.backend, jobs=args.jobs, ray_address=args.ray_address, progress=True)
     timings["model_aided_sweep_s"] = time.perf_counter() - t
-    t = time.perf_counter()
-    if args.dqn_scenarios > 0:
-        sweep(files[: args.dqn_scenarios], ["dqn"], 1, str(args.dqn_episodes), args.out / "sweep-dqn",
-              backend=args.backend, jobs=args.jobs, ray_address=args.ray_address, progress=True)
-    timings["dqn_sweep_s"] = time.perf_counter() - t
-    t = time.perf_counter()
+    # The DQN context runs and the localization study side by side (each on half the jobs): three DQN runs
+    # on two workers would leave one idle for a whole run.
+    from concurrent.futures import ThreadPoolExecutor
+
     loc_dir = args.out / "localization"
     loc_dir.mkdir(parents=True, exist_ok=True)
-    loc = Parallel(n_jobs=args.jobs, backend="loky")(
-        delayed(_localize_one)(f, s, str(loc_dir)) for f in files for s in range(args.seeds))
-    timings["localization_s"] = time.perf_counter() - t
+    dqn_jobs = max(1, args.jobs // 2)
+
+    def dqn_context():
+        t = time.perf_counter()
+        if args.dqn_scenarios > 0:
+            sweep(files[: args.dqn_scenarios], ["dqn"], 1, str(args.dqn_episodes), args.out / "sweep-dqn",
+                  backend=args.backend, jobs=dqn_jobs, ray_address=args.ray_address, progress=False)
+        return time.perf_counter() - t
+
+    t = time.perf_counter()
+    with ThreadPoolExecutor(1) as pool:
+        dqn_future = pool.submit(dqn_context)
+        loc = Parallel(n_jobs=max(1, args.jobs - dqn_jobs), backend="loky")(
+            delayed(_localize_one)(f, s, str(loc_dir)) for f in files for s in range(args.seeds))
+        timings["localization_s"] = time.perf_counter() - t
+        timings["dqn_sweep_s"] = dqn_future.result()
+    timings["dqn_and_localization_s"] = time.perf_counter() - t
     wall = time.perf_counter() - t0
 
     runs = load_runs(args.out / "sweep")

@@ -223,7 +223,7 @@ def main(argv=None) -> int:
     from skyharvest._io import atomic_write_json, atomic_write_text
     from skyharvest.agents.config import load_train_config
     from skyharvest.experiments.report import load_runs
-    from skyharvest.experiments.sweep import sweep
+    from skyharvest.experiments.sweep import parse_real_episodes, sweep
     from skyharvest.planner import optimal_plan
     from skyharvest.scenario import load_scenario
 
@@ -244,10 +244,12 @@ def main(argv=None) -> int:
     print(f"ray-traced world: {build_s:.1f} s ({truth.channel.last_build}), optimum {optimum:.4f}", flush=True)
 
     cfg = load_train_config(args.config).to_dict()
+    named = [p.partition("=")[0].strip() for p in args.real_episodes.split(",") if "=" in p]
+    episodes = parse_real_episodes(args.real_episodes, list(dict.fromkeys(methods + [m for m in named if m in METHODS])))
     counts, runs = {}, []
     for method in methods:  # one sweep per method: a map-free method runs at the first level only
         lv_m = levels[:1] if method in MAP_FREE else levels
-        counts[method] = sweep([paths[lv] for lv in lv_m], [method], args.seeds, args.real_episodes,
+        counts[method] = sweep([paths[lv] for lv in lv_m], [method], args.seeds, f"{method}={episodes[method]}",
                                args.out / "sweep" / method, jobs=args.jobs, config=cfg, progress=True)
         print(f"sweep {method}: {counts[method]}", flush=True)
         runs += [r for r in load_runs(args.out / "sweep" / method) if r["scenario_arg"] in level_of]

@@ -273,8 +273,9 @@ class _ModelAided:
 class ModelAidedDQN(_ModelAided, _DQNMethod):
     """Algorithm 1, line by line; beyond it: exploring real flights while uncertain (``_ModelAided``), and
     simulated training until the greedy flight is within ``sim_tolerance`` of the learned world's DP
-    optimum (``sim_schedule = "adaptive"``; the paper's fixed I is ``"fixed"``), on simulated transitions
-    whose rewards are recomputed in each new learned world (``relabel``)."""
+    optimum (``sim_schedule = "adaptive"``; the paper's fixed I is ``"fixed"``), with that optimum's flight
+    replayed among the simulated episodes (``sim_demonstrations``), on simulated transitions whose rewards
+    are recomputed in each new learned world (``relabel``)."""
 
     def __init__(self, ctx: RunContext):
         super().__init__(ctx, ObsEncoder(ctx.world, ctx.cfg.obs_encoding))

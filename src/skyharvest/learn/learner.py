@@ -204,7 +204,8 @@ class WorldLearner:
 
         A trajectory's expected data is a sum of step data, so the DP optimum of this world maximises the
         posterior-expected data (under the draws): a plan that does not bet on one estimate of a poorly
-        seen node, whose most likely position can jump from one flight to the next.
+        seen node, whose most likely position can jump from one flight to the next. Only ``step_data``
+        is averaged (all the DP reads); the rest is the most likely world's.
         """
         world = self.world()
         if world is None:

@@ -282,12 +282,8 @@ class NodeObjective:
     __call__ = values
 
     def _residuals(self, c: np.ndarray):
-        ground = np.hypot(c[:, None, 0] - self.points_xy[None, :, 0], c[:, None, 1] - self.points_xy[None, :, 1])
-        if self.correction is None:
-            psi_n, psi_l = self.table.both(ground)
-            return (self.mean - psi_n, self.mean - psi_l), None
-        psi_n, psi_l, logd = self.table.with_log_distance(ground)
-        return (self.mean - psi_n, self.mean - psi_l), logd - X0
+        r_n, r_l, x = self.table.residuals(c, self.points_xy, self.mean, X0)
+        return (r_n, r_l), (None if self.correction is None else x)
 
     def _values(self, c, los, cap, flip=None):
         if los is None:
