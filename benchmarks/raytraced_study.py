@@ -217,6 +217,8 @@ def main(argv=None) -> int:
     ap.add_argument("--figure", type=Path, default=None, help="radio-map figure (default OUT/radio_map.png)")
     ap.add_argument("--figure-node", type=int, default=4)
     ap.add_argument("--config", type=Path, default=None, help="training settings (skyharvest config)")
+    ap.add_argument("--summarise-only", action="store_true",
+                    help="run nothing: summarise the runs already finished in OUT/sweep (a partial study)")
     args = ap.parse_args(argv)
 
     import skyharvest
@@ -249,10 +251,13 @@ def main(argv=None) -> int:
     counts, runs = {}, []
     for method in methods:  # one sweep per method: a map-free method runs at the first level only
         lv_m = levels[:1] if method in MAP_FREE else levels
-        counts[method] = sweep([paths[lv] for lv in lv_m], [method], args.seeds, f"{method}={episodes[method]}",
-                               args.out / "sweep" / method, jobs=args.jobs, config=cfg, progress=True)
-        print(f"sweep {method}: {counts[method]}", flush=True)
-        runs += [r for r in load_runs(args.out / "sweep" / method) if r["scenario_arg"] in level_of]
+        folder = args.out / "sweep" / method
+        if not args.summarise_only:
+            counts[method] = sweep([paths[lv] for lv in lv_m], [method], args.seeds, f"{method}={episodes[method]}",
+                                   folder, jobs=args.jobs, config=cfg, progress=True)
+            print(f"sweep {method}: {counts[method]}", flush=True)
+        if (folder / "runs").is_dir():
+            runs += [r for r in load_runs(folder) if r["scenario_arg"] in level_of]
     summary = summarise(runs, level_of)
 
     diagnostics = {}
