@@ -155,7 +155,7 @@ def main(argv=None) -> int:
     from skyharvest._io import atomic_write_json
     from skyharvest.experiments.report import load_runs
     from skyharvest.experiments.suite import write_suite
-    from skyharvest.experiments.sweep import sweep
+    from skyharvest.experiments.sweep import prepare_sweep, run_one, sweep
 
     t0 = time.perf_counter()
     suite_dir = args.out / "suite"
@@ -170,28 +170,23 @@ def main(argv=None) -> int:
           f"model-aided-dp={args.dp_episodes},model-aided={args.ma_episodes}", args.out / "sweep",
           backend=args.backend, jobs=args.jobs, ray_address=args.ray_address, progress=True)
     timings["model_aided_sweep_s"] = time.perf_counter() - t
-    # The DQN context runs and the localization study side by side (each on half the jobs): three DQN runs
-    # on two workers would leave one idle for a whole run.
-    from concurrent.futures import ThreadPoolExecutor
-
+    # The DQN context runs and the localization study share one pool, the long DQN runs first: three of them
+    # alone on two workers would leave one idle for a whole run, and the short localization tasks fill in.
     loc_dir = args.out / "localization"
     loc_dir.mkdir(parents=True, exist_ok=True)
-    dqn_jobs = max(1, args.jobs // 2)
-
-    def dqn_context():
-        t = time.perf_counter()
-        if args.dqn_scenarios > 0:
-            sweep(files[: args.dqn_scenarios], ["dqn"], 1, str(args.dqn_episodes), args.out / "sweep-dqn",
-                  backend=args.backend, jobs=dqn_jobs, ray_address=args.ray_address, progress=False)
-        return time.perf_counter() - t
-
+    dqn_out = args.out / "sweep-dqn"
     t = time.perf_counter()
-    with ThreadPoolExecutor(1) as pool:
-        dqn_future = pool.submit(dqn_context)
-        loc = Parallel(n_jobs=max(1, args.jobs - dqn_jobs), backend="loky")(
-            delayed(_localize_one)(f, s, str(loc_dir)) for f in files for s in range(args.seeds))
-        timings["localization_s"] = time.perf_counter() - t
-        timings["dqn_sweep_s"] = dqn_future.result()
+    dqn_todo, dqn_cfg = [], None
+    if args.dqn_scenarios > 0:
+        if args.backend == "ray":
+            sweep(files[: args.dqn_scenarios], ["dqn"], 1, str(args.dqn_episodes), dqn_out, backend="ray",
+                  jobs=args.jobs, ray_address=args.ray_address, progress=False)
+        else:
+            dqn_todo, dqn_cfg, _ = prepare_sweep(files[: args.dqn_scenarios], ["dqn"], 1, str(args.dqn_episodes),
+                                                 dqn_out)
+    tasks = [delayed(run_one)(r, str(dqn_out), dqn_cfg) for r in dqn_todo]
+    tasks += [delayed(_localize_one)(f, s, str(loc_dir)) for f in files for s in range(args.seeds)]
+    loc = Parallel(n_jobs=args.jobs, backend="loky")(tasks)[len(dqn_todo):]
     timings["dqn_and_localization_s"] = time.perf_counter() - t
     wall = time.perf_counter() - t0
 

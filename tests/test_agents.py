@@ -115,3 +115,27 @@ def test_onehot_encoder_roundtrip(paper_world):
     assert f.shape == (nx + ny + paper_world.battery_half + 1,) and f.sum() == 3
     assert f[i] == 1 and f[nx + j] == 1 and f[nx + ny + paper_world.battery_half] == 1
     assert enc(np.stack([obs, obs])).shape == (2, enc.dim)
+
+
+@pytest.mark.parametrize("kind", ["onehot", "onehot-battery"])
+def test_onehot_encoder_matches_per_state_reference(paper_world, kind):
+    # every lattice cell at a few battery levels, encoded as one batch (and as a (2, n) block) against a
+    # per-state construction from the lattice's own (i, j)
+    enc = ObsEncoder(paper_world, kind)
+    lat, bmax = paper_world.lattice, paper_world.battery_half
+    nx, ny = lat.shape
+    size = np.asarray(paper_world.city.size, dtype=float)
+    cells = np.repeat(np.arange(lat.n), 3)
+    bats = np.tile([0, bmax // 2, bmax], lat.n)
+    obs = np.column_stack([lat.positions[cells] / size, bats / bmax]).astype(np.float32)
+    ij = lat.ij - lat.ij.min(0)
+    ref = np.zeros((len(obs), enc.dim), np.float32)
+    for r, (c, b) in enumerate(zip(cells, bats)):
+        ref[r, ij[c, 0]] = ref[r, nx + ij[c, 1]] = 1.0
+        if kind == "onehot":
+            ref[r, -1] = np.float32(b / bmax)
+        else:
+            ref[r, nx + ny + b] = 1.0
+    np.testing.assert_array_equal(enc(obs), ref)
+    half = len(obs) // 2 * 2
+    np.testing.assert_array_equal(enc(obs[:half].reshape(2, half // 2, 3)), ref[:half].reshape(2, half // 2, -1))

@@ -248,3 +248,35 @@ def test_tol_sets_which_improvements_reset_patience():
     res = pso(slowly_better, LO, HI, np.random.default_rng(0), PSOConfig(iterations=50, patience=5, tol=1e-3))
     assert res.iterations == 5  # improvements below tol do not count: stopped by patience
     assert all(b < a for a, b in zip(res.history, res.history[1:]))  # yet the best still moved each time
+
+
+@pytest.mark.parametrize("with_correction", [False, True])
+@pytest.mark.parametrize("cap,flip", [(None, None), (9.0, None), (9.0, 2.0), (0.5, 0.1)])
+def test_fused_objective_matches_the_numpy_objective(with_correction, cap, flip):
+    """NodeObjective's kernel against its numpy form (the oracle) on random data, LoS patterns and
+    correction priors: each class's correction, the robust reweighting, the cap and the flip price."""
+    from skyharvest.learn.priors import CorrectionPrior
+
+    rng = np.random.default_rng(1)
+    n_t = 60
+    values = np.vstack([-90.0 - np.cumsum(rng.uniform(0, 1, n_t)), -70.0 - np.cumsum(rng.uniform(0, 1, n_t))])
+    t = GainTable(step=3.0, values=values, height=H, log_distance=np.log10(np.hypot(np.arange(n_t) * 3.0, H)))
+    U = 25
+    points = rng.uniform(0, 150, size=(U, 2))
+    count = rng.integers(1, 6, U).astype(float)
+    mean = rng.normal(-85, 12, U)
+    ss = rng.uniform(0, 20, U)
+    corr = None
+    if with_correction:
+        A = rng.normal(size=(2, 2, 2))
+        corr = CorrectionPrior(np.einsum("zij,zkj->zik", A, A) + 0.5 * np.eye(2))
+    obj = NodeObjective(points, count, mean, ss, t, 2.0, 3.5, None, H, 0.0, corr)
+    cands = rng.uniform(-10, 200, size=(40, 2))
+    los = rng.random((40, U)) < 0.5
+    los[0] = True  # a class with no point: its correction is the prior's
+    los[1] = False
+    got = obj._values(cands, los, cap, flip)
+    want = obj._values_reference(cands, los, cap, flip)
+    np.testing.assert_allclose(got, want, rtol=1e-10, atol=1e-8)
+    if cap is not None:  # the robust terms bind somewhere, so the comparison covers them
+        assert not np.allclose(want, obj._values_reference(cands, los, None, None))

@@ -26,6 +26,7 @@ class DQNAgent:
         self.q_target = network()
         self.q_target.load_state_dict(self.q.state_dict())
         self.optimizer = torch.optim.Adam(self.q.parameters(), lr=cfg.lr, amsgrad=cfg.amsgrad, fused=True)
+        self._params = list(self.q.parameters())  # walked every step: a module traversal costs more than the math
         self.rng = np.random.default_rng(seed)  # exploration and replay sampling
         self.gradient_steps = 0
 
@@ -79,10 +80,11 @@ class DQNAgent:
             y = self.td_target(reward, next_obs, terminal)
         q = q_s.gather(1, action.view(-1, 1)).squeeze(1)
         loss = F.mse_loss(q, y)
-        self.optimizer.zero_grad(set_to_none=True)
+        for p in self._params:
+            p.grad = None
         loss.backward()
         if self.cfg.grad_clip:
-            torch.nn.utils.clip_grad_norm_(self.q.parameters(), self.cfg.grad_clip)
+            torch.nn.utils.clip_grad_norm_(self._params, self.cfg.grad_clip)
         self.optimizer.step()
         self.gradient_steps += 1
         if self.cfg.tau > 0:

@@ -23,6 +23,7 @@ class ObsEncoder:
         self.origin = lat.positions.min(axis=0)
         self.step = lat.step
         self.nx, self.ny = lat.shape
+        self.hi = np.array([self.nx - 1, self.ny - 1])
         self.battery_half = world.battery_half
         self.dim = {"raw": 3, "onehot": self.nx + self.ny + 1,
                     "onehot-battery": self.nx + self.ny + self.battery_half + 1}[kind]
@@ -33,15 +34,17 @@ class ObsEncoder:
             return obs
         lead = obs.shape[:-1]
         xy = obs[..., :2].astype(np.float64) * self.size
-        ij = np.rint((xy - self.origin) / self.step).astype(int)
-        i = np.clip(ij[..., 0], 0, self.nx - 1)
-        j = np.clip(ij[..., 1], 0, self.ny - 1)
-        out = np.zeros(lead + (self.dim,), np.float32)
-        np.put_along_axis(out, i[..., None], 1.0, axis=-1)
-        np.put_along_axis(out, (self.nx + j)[..., None], 1.0, axis=-1)
+        ij = np.clip(np.rint((xy - self.origin) / self.step).astype(int), 0, self.hi)
+        i, j = ij[..., 0], ij[..., 1]
+        # flat fancy indexing: a few times faster than put_along_axis on the small batches of training
+        out = np.zeros((i.size, self.dim), np.float32)
+        rows = np.arange(i.size)
+        out[rows, i.ravel()] = 1.0
+        out[rows, self.nx + j.ravel()] = 1.0
         if self.kind == "onehot":
-            out[..., -1] = obs[..., 2]
+            out[:, -1] = obs[..., 2].ravel()
         else:
             b = np.rint(obs[..., 2].astype(np.float64) * self.battery_half).astype(int)
-            np.put_along_axis(out, (self.nx + self.ny + b)[..., None], 1.0, axis=-1)
+            out[rows, self.nx + self.ny + b.ravel()] = 1.0
+        out = out.reshape(lead + (self.dim,))
         return out

@@ -18,7 +18,8 @@ def update_from(agent: DQNAgent, buffers: list[ReplayBuffer], encode) -> float:
     checkpointed buffer stays small whatever the encoder.
     """
     obs, action, reward, next_obs, terminal = sample_union(buffers, agent.cfg.batch_size, agent.rng)
-    return agent.update((encode(obs), action, reward, encode(next_obs), terminal))
+    both = encode(np.concatenate([obs, next_obs]))  # one call: the encoder's cost is mostly per call
+    return agent.update((both[: len(obs)], action, reward, both[len(obs):], terminal))
 
 
 def relabel(buffer: ReplayBuffer, vec: VectorHarvest) -> None:

@@ -153,6 +153,29 @@ def sweep(scenarios: list[str], methods: list[str], seeds: int | list[int], real
           out: str | Path, backend: str = "local", jobs: int = 1, ray_address: str | None = None,
           config: dict | None = None, progress: bool = True, tensorboard: bool = False) -> dict:
     """Run every (scenario, method, seed) not yet finished in ``out``; returns counts by status."""
+    if jobs < 1:
+        raise SkyharvestError(f"--jobs must be >= 1 (got {jobs})")
+    if backend not in ("local", "ray"):
+        raise SkyharvestError(f"--backend must be local or ray (got {backend!r})")
+    todo, cfg, counts = prepare_sweep(scenarios, methods, seeds, real_episodes, out, config)
+    if not todo:
+        return counts
+    out = Path(out)
+    if backend == "local":
+        results = _run_local(todo, out, cfg, jobs, progress, tensorboard)
+    else:
+        from .ray_backend import run_ray
+
+        results = run_ray(todo, out, cfg, jobs, ray_address, progress, tensorboard)
+    for r in results:
+        counts[r["status"]] += 1
+    return counts
+
+
+def prepare_sweep(scenarios: list[str], methods: list[str], seeds: int | list[int], real_episodes: str | int,
+                  out: str | Path, config: dict | None = None) -> tuple[list[RunSpec], dict, dict]:
+    """Validate a sweep, write (or check) its manifest; returns the runs still to do (each for ``run_one``),
+    the full training settings and the counts so far. For callers that schedule the runs themselves."""
     from ..agents.config import TrainConfig
     from ..agents.train import METHODS
     from ..scenario import load_scenario
@@ -165,10 +188,6 @@ def sweep(scenarios: list[str], methods: list[str], seeds: int | list[int], real
     seeds = list(range(seeds)) if isinstance(seeds, int) else list(seeds)
     if not seeds:
         raise SkyharvestError("--seeds must be >= 1")
-    if jobs < 1:
-        raise SkyharvestError(f"--jobs must be >= 1 (got {jobs})")
-    if backend not in ("local", "ray"):
-        raise SkyharvestError(f"--backend must be local or ray (got {backend!r})")
     for s in scenarios:
         load_scenario(s)  # validate every scenario before any run starts
     episodes = parse_real_episodes(str(real_episodes), methods)
@@ -183,18 +202,7 @@ def sweep(scenarios: list[str], methods: list[str], seeds: int | list[int], real
                 "config": json.loads(json.dumps(cfg))}
     write_or_check_manifest(out, settings)
     todo = pending(out, runs)
-    counts = {"total": len(runs), "skipped": len(runs) - len(todo), "ok": 0, "error": 0}
-    if not todo:
-        return counts
-    if backend == "local":
-        results = _run_local(todo, out, cfg, jobs, progress, tensorboard)
-    else:
-        from .ray_backend import run_ray
-
-        results = run_ray(todo, out, cfg, jobs, ray_address, progress, tensorboard)
-    for r in results:
-        counts[r["status"]] += 1
-    return counts
+    return todo, cfg, {"total": len(runs), "skipped": len(runs) - len(todo), "ok": 0, "error": 0}
 
 
 def _run_local(todo: list[RunSpec], out: Path, cfg: dict, jobs: int, progress: bool, tensorboard: bool = False):

@@ -98,7 +98,7 @@ class ChannelNetConfig:
     history: int = 20  # L-BFGS memory (50 was measured 2x slower per fit for the same objective)
     inits: int = 1  # networks trained from different initialisations; the lowest objective is kept
     warm_start: bool = True  # later fits (WorldLearner) start from the previous network
-    warm_iter: int = 150  # L-BFGS iterations of a warm-started fit
+    warm_iter: int = 50  # L-BFGS iterations of a warm-started fit
     roughness: float = 1e-2  # penalty on d^2 psi / d(log d)^2 over the scenario's distance extent
     monotone: float = 10.0  # penalty on a gain that grows with distance
     ordering: float = 10.0  # penalty on NLoS above LoS
