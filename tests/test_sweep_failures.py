@@ -195,3 +195,19 @@ def test_torn_or_foreign_event_rows_are_dropped_on_resume(sc, tmp_path):
     rows = [json.loads(line) for line in ev.read_text().splitlines()]
     assert [r["real_episodes"] for r in rows] == [1, 2, 3, 4]
     assert [r["score"] for r in rows] == [c["score"] for c in res.curve]
+
+
+def test_prepared_runs_scheduled_by_the_caller_equal_the_sweeps(sc, reference, tmp_path):
+    """prepare_sweep + run_one (a caller's own pool, as the generalization benchmark does) writes the runs
+    the sweep writes; prepared again, a finished sweep has nothing to do, and other settings are refused."""
+    from skyharvest.experiments.sweep import prepare_sweep, run_one
+
+    out = tmp_path / "sw"
+    todo, cfg, counts = prepare_sweep([sc], ["dqn"], 2, 3, out, config=FAST)
+    assert [r.seed for r in todo] == [0, 1] and counts == {"total": 2, "skipped": 0, "ok": 0, "error": 0}
+    assert [run_one(r, str(out), cfg)["status"] for r in todo] == ["ok", "ok"]
+    assert _curves(out) == _curves(reference)
+    todo, _, counts = prepare_sweep([sc], ["dqn"], 2, 3, out, config=FAST)
+    assert todo == [] and counts["skipped"] == 2
+    with pytest.raises(SkyharvestError):
+        prepare_sweep([sc], ["dqn"], 3, 3, out, config=FAST)

@@ -108,6 +108,11 @@ def expected_data(world: World, actions, safety: SafetyController | None = None,
 
 def trajectory_of(world: World, actions) -> np.ndarray:
     """Lattice positions visited by executed actions, the start included (no safety applied here)."""
+    return world.lattice.positions[visited_cells(world, actions)]
+
+
+def visited_cells(world: World, actions) -> np.ndarray:
+    """Lattice indices visited by executed actions, the start included (no safety applied here)."""
     p = world.lattice.start_index
     out = [p]
     for a in actions:
@@ -115,4 +120,4 @@ def trajectory_of(world: World, actions) -> np.ndarray:
         if p < 0:
             raise ValueError("trajectory leaves the lattice")
         out.append(p)
-    return world.lattice.positions[np.array(out)]
+    return np.array(out)

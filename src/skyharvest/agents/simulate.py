@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..planner import fly, visited_cells
 from ..vector_env import VectorHarvest
 from ..world import COST_HALF
 from .buffers import ReplayBuffer, sample_union
@@ -34,17 +35,11 @@ def relabel(buffer: ReplayBuffer, vec: VectorHarvest) -> None:
 def demonstration(vec: VectorHarvest, actions) -> tuple[np.ndarray, ...]:
     """The transitions (obs, action, reward, next_obs, terminal) of flying ``actions`` from the start in
     ``vec``'s world with expected rewards: a simulated episode, only not an epsilon-greedy one."""
-    w = vec.world
-    p, b = w.lattice.start_index, w.battery_half
-    ps, bs = [], []
-    for a in actions:
-        ps.append(p)
-        bs.append(b)
-        _, a_exec = vec.shield(np.array([p]), np.array([b]), np.array([a]))
-        p, b = int(w.lattice.neighbor[p, a_exec[0]]), b - int(COST_HALF[a_exec[0]])
-    ps, bs, a = np.array(ps), np.array(bs), np.asarray(actions, dtype=int)
-    nxt_p = np.r_[ps[1:], p]
-    nxt_b = np.r_[bs[1:], b]
+    flight = fly(vec.world, actions, vec.safety)
+    a = np.asarray(flight.executed, dtype=int)
+    battery = vec.world.battery_half - np.r_[0, np.cumsum(COST_HALF[a])]  # before each step, and at the end
+    cells = visited_cells(vec.world, a)
+    ps, bs, nxt_p, nxt_b = cells[:-1], battery[:-1], cells[1:], battery[1:]
     return (vec.obs_at(ps, bs), a, vec.expected_reward(ps, bs, a),
             vec.obs_at(nxt_p, nxt_b), (nxt_b == 0).astype(np.float32))
 

@@ -40,8 +40,11 @@ Design, each choice measured (``benchmarks/bench_localization.py`` reruns the co
   very function learned before) and runs at most ``warm_iter`` L-BFGS iterations. On the 5-flight
   benchmark logs the fifth fit took 0.37 s instead of 1.52 s, median RMSE 0.106 / 0.251 dB (LoS / NLoS)
   against 0.132 / 0.259 from scratch, worst 0.424 / 0.546 against 0.198 / 0.441
-  (``benchmarks/bench_localization.py``). ``warm_start=False`` retrains from
-  scratch each time, so the channel is a function of (log, seed) alone.
+  (``benchmarks/bench_localization.py``, with 150 iterations then). ``warm_iter`` is 50: on the last fit
+  of a paper, one-anchor-nlos and round-trip run, 50 iterations leave the curves within 0.16-0.34 dB of
+  150 (150 and 300 differ by 0.20-0.40 dB: the objective is flat there), at 0.17 s against 0.42-0.67 s
+  per fit. ``warm_start=False`` retrains from scratch each time, so the channel is a function of (log,
+  seed) alone.
 * Deterministic for a seed: weights are initialised from a local ``torch.Generator``; the global torch RNG
   is seeded inside ``torch.random.fork_rng`` (so callers' RNG state is untouched) and training runs on
   one thread (``threads``), restored afterwards. Two threads were measured 10x slower on the shared

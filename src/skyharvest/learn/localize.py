@@ -16,6 +16,9 @@ What makes it fast and robust (each step measured on the paper scenario, ``bench
 * The network is never called inside the search: ``LearnedChannel.table`` tabulates psi* per class on a
   0.05 m ground-distance grid (UAV altitude and node height are fixed, so d and phi follow from the
   ground distance), interpolated linearly.
+* The objective (``objective.NodeObjective``) is one numba kernel over a chunk of candidates: table
+  look-up, both classes' corrections and the per-point costs without (C, U) temporaries (localization
+  time of a 10-real-episode paper run, profiled: 7.4 s in numpy, 4.3 s with the kernel).
 * The landscape is a patchwork: each measurement's class flips along the shadow edges of buildings, a
   misclassified short link costs hundreds, and the cell of the true position is often under a square
   metre. A PSO started uniformly over the map, and even one seeded at the best point of a coarse scan,
