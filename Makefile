@@ -63,7 +63,7 @@ bench-sweep: setup    # 1 vs 2 local workers (~3 min)
 bench-suite: setup    # scenario suite: lattice sizes, world-build and DP times over 30 scenarios (~10 s)
 	$(BIN)/python benchmarks/suite_budget.py
 
-bench-generalize: setup  # model-aided planning and DQN on 30 random scenarios x 3 seeds (target <= 45 min)
+bench-generalize: setup  # model-aided planning and DQN on 30 random scenarios x 3 seeds (~21 min here; target <= 45 min)
 	$(BIN)/python benchmarks/generalization.py
 
 bench-raytraced: setup   # ray-traced paper world: cold build, build from the cache (~2 min)
