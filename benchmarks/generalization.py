@@ -9,8 +9,8 @@
    default settings, through ``skyharvest.experiments.sweep`` (resumable: rerunning skips finished runs;
    ``--backend ray`` for a cluster), and standard DQN on the first ``--dqn-scenarios`` scenarios (seed 0,
    ``--dqn-episodes``, default 300) for context.
-3. Alongside the DQN runs (half the jobs each): localization after 5 random safe flights (``run_pipeline``)
-   on every scenario and seed (cached per run in OUT/localization/).
+3. In one pool with the DQN runs (they go first): localization after 5 random safe flights
+   (``run_pipeline``) on every scenario and seed (cached per run in OUT/localization/).
 4. Summarises against the targets: planning reaches 95 % of the optimum within 3 real episodes in >= 95 %
    of runs, model-aided DQN within 10 in >= 90 %; localization median <= 3 m and 90th percentile
    <= 15 m; per-tag rates; worst final scores; wall time (target: the whole benchmark <= 45 min here).

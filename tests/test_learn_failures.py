@@ -130,21 +130,26 @@ def test_gain_table_interpolates_and_clamps_by_hand():
     np.testing.assert_allclose(t(np.array([[1.5, 1.5]]), np.array([[True, False]])), [[25.0, 1.5]])
 
 
-def test_fused_residuals_match_the_numpy_interpolation():
-    """The localization's fused kernel against with_log_distance on numpy ground distances (its oracle),
-    candidates inside, on and beyond the grid, so clamping at both ends is exercised."""
+@pytest.mark.parametrize("with_correction", [False, True])
+def test_fused_interpolation_matches_the_numpy_interpolation(with_correction):
+    """The objective kernel's table look-up against the numpy objective, whose residuals come from
+    ``with_log_distance`` on numpy ground distances (its oracle): candidates inside, on and beyond the grid,
+    so clamping at both ends is exercised."""
+    from skyharvest.learn.priors import CorrectionPrior
+
     rng = np.random.default_rng(0)
     values = np.cumsum(rng.normal(size=(2, 40)), axis=1)
     t = GainTable(step=2.5, values=values, height=H, log_distance=np.log10(np.hypot(np.arange(40) * 2.5, H)))
     cands = np.vstack([rng.uniform(-20, 120, size=(30, 2)), [[0.0, 0.0], [97.5, 0.0], [500.0, 500.0]]])
     points = np.vstack([rng.uniform(0, 100, size=(12, 2)), [[0.0, 0.0]]])
     mean = rng.normal(-80, 5, size=len(points))
-    r_n, r_l, x = t.residuals(cands, points, mean, x0=2.0)
+    corr = CorrectionPrior(np.stack([np.eye(2), 2.0 * np.eye(2)])) if with_correction else None
+    obj = NodeObjective(points, np.full(len(points), 2.0), mean, np.ones(len(points)), t, 2.0, 3.0, None, H, 0.0,
+                        corr)
+    los = rng.random((len(cands), len(points))) < 0.5
+    np.testing.assert_allclose(obj._values(cands, los, None), obj._values_reference(cands, los, None),
+                               rtol=1e-12, atol=1e-9)
     ground = np.hypot(cands[:, None, 0] - points[None, :, 0], cands[:, None, 1] - points[None, :, 1])
-    psi_n, psi_l, logd = t.with_log_distance(ground)
-    np.testing.assert_allclose(r_n, mean - psi_n, rtol=0, atol=1e-12)
-    np.testing.assert_allclose(r_l, mean - psi_l, rtol=0, atol=1e-12)
-    np.testing.assert_allclose(x, logd - 2.0, rtol=0, atol=1e-12)
     assert (ground / 2.5 > 39).any() and (ground == 0).any()  # both clamps taken
 
 

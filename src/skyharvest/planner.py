@@ -72,6 +72,7 @@ class Flight:
     executed: list[int]
     overridden: list[bool]
     trajectory: np.ndarray
+    cells: np.ndarray  # lattice indices of the trajectory, the start included
 
 
 def fly(world: World, actions, safety: SafetyController | None = None, ignore_extra: bool = False) -> Flight:
@@ -82,7 +83,7 @@ def fly(world: World, actions, safety: SafetyController | None = None, ignore_ex
     """
     safety = safety or SafetyController(world.lattice, world.battery_half)
     p, b = world.lattice.start_index, safety.battery_half
-    total, executed, over = 0.0, [], []
+    total, executed, over, cells = 0.0, [], [], [p]
     actions = [int(a) for a in actions]
     for n, a in enumerate(actions):
         if b == 0:
@@ -96,9 +97,13 @@ def fly(world: World, actions, safety: SafetyController | None = None, ignore_ex
         executed.append(a_exec)
         over.append(o)
         p, b = int(world.lattice.neighbor[p, a_exec]), b - int(COST_HALF[a_exec])
+        if p < 0:
+            raise ValueError("trajectory leaves the lattice")
+        cells.append(p)
     if b != 0:
         raise ValueError(f"action sequence ends with battery {b / 2:g} left; the episode is not over")
-    return Flight(total, executed, over, trajectory_of(world, executed))
+    cells = np.array(cells)
+    return Flight(total, executed, over, world.lattice.positions[cells], cells)
 
 
 def expected_data(world: World, actions, safety: SafetyController | None = None, ignore_extra: bool = False) -> float:
@@ -108,11 +113,6 @@ def expected_data(world: World, actions, safety: SafetyController | None = None,
 
 def trajectory_of(world: World, actions) -> np.ndarray:
     """Lattice positions visited by executed actions, the start included (no safety applied here)."""
-    return world.lattice.positions[visited_cells(world, actions)]
-
-
-def visited_cells(world: World, actions) -> np.ndarray:
-    """Lattice indices visited by executed actions, the start included (no safety applied here)."""
     p = world.lattice.start_index
     out = [p]
     for a in actions:
@@ -120,4 +120,4 @@ def visited_cells(world: World, actions) -> np.ndarray:
         if p < 0:
             raise ValueError("trajectory leaves the lattice")
         out.append(p)
-    return np.array(out)
+    return world.lattice.positions[np.array(out)]

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..planner import fly, visited_cells
+from ..planner import fly
 from ..vector_env import VectorHarvest
 from ..world import COST_HALF
 from .buffers import ReplayBuffer, sample_union
@@ -38,8 +38,7 @@ def demonstration(vec: VectorHarvest, actions) -> tuple[np.ndarray, ...]:
     flight = fly(vec.world, actions, vec.safety)
     a = np.asarray(flight.executed, dtype=int)
     battery = vec.world.battery_half - np.r_[0, np.cumsum(COST_HALF[a])]  # before each step, and at the end
-    cells = visited_cells(vec.world, a)
-    ps, bs, nxt_p, nxt_b = cells[:-1], battery[:-1], cells[1:], battery[1:]
+    ps, bs, nxt_p, nxt_b = flight.cells[:-1], battery[:-1], flight.cells[1:], battery[1:]
     return (vec.obs_at(ps, bs), a, vec.expected_reward(ps, bs, a),
             vec.obs_at(nxt_p, nxt_b), (nxt_b == 0).astype(np.float32))
 

@@ -7,11 +7,9 @@ and ``GainTable`` interpolates linearly (exact at the grid points, ~1e-4 dB betw
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
 
 
 @dataclass
@@ -51,34 +49,7 @@ class GainTable:
         out = v0 + t * (v1 - v0)
         return out[0], out[1], out[2]
 
-    def residuals(self, cands, points_xy, mean, x0: float = 0.0):
-        """(mean - psi_NLoS, mean - psi_LoS, log10 d - x0), each (C, U), for candidates (C, 2) and measurement
-        points (U, 2) with ``mean`` (U,): the localization's inner loop fused in one pass (no (C, U)
-        temporaries). The same numbers as ``with_log_distance`` on the ground distances (its test oracle)."""
-        c = np.ascontiguousarray(cands, dtype=float)
-        p = np.ascontiguousarray(points_xy, dtype=float)
-        logd = self.log_distance if self.log_distance is not None else np.zeros(self.values.shape[1])
-        return _residuals(c[:, 0].copy(), c[:, 1].copy(), p[:, 0].copy(), p[:, 1].copy(), float(self.step),
-                          np.ascontiguousarray(self.values, dtype=float), np.ascontiguousarray(logd, dtype=float),
-                          np.ascontiguousarray(mean, dtype=float), float(x0))
-
     def __call__(self, ground, los) -> np.ndarray:
         nlos, los_v = self.both(ground)
         return np.where(np.asarray(los, dtype=bool), los_v, nlos)
 
-
-@njit(cache=True)
-def _residuals(cx, cy, px, py, step, values, logd, mean, x0):
-    C, U, n = len(cx), len(px), values.shape[1]
-    r_n, r_l, x = np.empty((C, U)), np.empty((C, U)), np.empty((C, U))
-    top = n - 1.0
-    for a in range(C):
-        for u in range(U):
-            g = math.hypot(cx[a] - px[u], cy[a] - py[u]) / step
-            g = min(max(g, 0.0), top)
-            i = min(int(g), n - 2)
-            t = g - i
-            r_n[a, u] = mean[u] - (values[0, i] + t * (values[0, i + 1] - values[0, i]))
-            r_l[a, u] = mean[u] - (values[1, i] + t * (values[1, i + 1] - values[1, i]))
-            x[a, u] = (logd[i] + t * (logd[i + 1] - logd[i])) - x0
-    return r_n, r_l, x

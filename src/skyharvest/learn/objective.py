@@ -35,29 +35,26 @@ class NodeObjective:
         self.mean = np.asarray(mean, dtype=float)[keep]
         ss = np.asarray(ss, dtype=float)[keep]
         self.table = table
-        self.inv_var = (1.0 / sigma_nlos**2, 1.0 / sigma_los**2)
         log_ratio = math.log(sigma_los**2 / sigma_nlos**2)
         # candidate-free parts of the per-point cost, per class
         self.base_los = self.count * log_ratio + ss / sigma_los**2
-        self.base_nlos = ss / sigma_nlos**2
         self.scatter = (ss / sigma_nlos**2, ss / sigma_los**2)  # within-point residuals, per class
         self.weight = (self.count / sigma_nlos**2, self.count / sigma_los**2)
         self.los_index = los_index
         self.node_height = float(node_height)
         self.correction = correction
-        if correction is not None:
-            self._prior_logdet = np.array([np.linalg.slogdet(correction.precision[z])[1] for z in (0, 1)])
-        self.chunk = int(chunk)
-        self.evaluations = 0
-        # the kernel's operands, contiguous once
+        # the kernel's operands, contiguous once (without a correction its precision is never read)
+        self._precision = np.ascontiguousarray(np.zeros((2, 2, 2)) if correction is None else correction.precision,
+                                               dtype=float)
+        self._prior_logdet = np.array([np.linalg.slogdet(self._precision[z])[1] if correction is not None else 0.0
+                                       for z in (0, 1)])
         self._px = np.ascontiguousarray(self.points_xy[:, 0])
         self._py = np.ascontiguousarray(self.points_xy[:, 1])
         self._table_values = np.ascontiguousarray(table.values, dtype=float)
         self._logd = np.ascontiguousarray(table.log_distance if table.log_distance is not None
                                           else np.zeros(table.values.shape[1]), dtype=float)
-        self._precision = (np.zeros((2, 2, 2)) if correction is None
-                           else np.ascontiguousarray(correction.precision, dtype=float))
-        self._logdet = self._prior_logdet if correction is not None else np.zeros(2)
+        self.chunk = int(chunk)
+        self.evaluations = 0
 
     @property
     def n_measurements(self) -> int:
@@ -91,20 +88,23 @@ class NodeObjective:
     __call__ = values
 
     def _residuals(self, c: np.ndarray):
-        r_n, r_l, x = self.table.residuals(c, self.points_xy, self.mean, X0)
-        return (r_n, r_l), (None if self.correction is None else x)
+        """Numpy residuals of the learned curves at every (candidate, point): the oracle's own interpolation."""
+        ground = np.hypot(c[:, None, 0] - self.points_xy[None, :, 0], c[:, None, 1] - self.points_xy[None, :, 1])
+        if self.correction is None:
+            psi_n, psi_l = self.table.both(ground)
+            return (self.mean - psi_n, self.mean - psi_l), None
+        psi_n, psi_l, logd = self.table.with_log_distance(ground)
+        return (self.mean - psi_n, self.mean - psi_l), logd - X0
 
     def _values(self, c, los, cap, flip=None):
         if los is None:
             los = self.los(c)
         cx, cy = np.ascontiguousarray(c[:, 0], dtype=float), np.ascontiguousarray(c[:, 1], dtype=float)
-        t = self.table
-        corr = self.correction is not None
-        return _objective(cx, cy, self._px, self._py, float(t.step), self._table_values, self._logd, self.mean,
-                          X0, np.ascontiguousarray(los, dtype=np.bool_), self.weight[0], self.weight[1],
+        return _objective(cx, cy, self._px, self._py, float(self.table.step), self._table_values, self._logd,
+                          self.mean, X0, np.ascontiguousarray(los, dtype=np.bool_), self.weight[0], self.weight[1],
                           self.scatter[0], self.scatter[1], self.base_los - self.scatter[1], self.count,
-                          self._precision, self._logdet, corr, math.nan if cap is None else float(cap),
-                          math.nan if flip is None else float(flip))
+                          self._precision, self._prior_logdet, self.correction is not None,
+                          math.nan if cap is None else float(cap), math.nan if flip is None else float(flip))
 
     def _values_reference(self, c, los, cap, flip=None):
         """The numpy form of ``_values`` (its test oracle): (C, U) arrays throughout."""
