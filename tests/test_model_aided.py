@@ -51,9 +51,10 @@ def test_adaptive_simulated_training_stops_at_the_tolerance(tiny, reach_after, l
     agent = DQNAgent(3, TrainConfig().dqn, 0)
     value = _Counter(vec, reach_after)
     buf = ReplayBuffer(1000, 3)
-    t, done = train_until_near_optimal(agent, vec, buf, [], 7, lambda o: o, value, 1.0, lo, hi, 0.01)
+    t, done, final = train_until_near_optimal(agent, vec, buf, [], 7, lambda o: o, value, 1.0, lo, hi, 0.01)
     assert done == want and vec.episodes == want  # whole batches of 16: 48 = 3 batches
     assert t == 7 + want  # t counts every simulated episode (Algorithm 1)
+    assert final == (1.0 if want >= reach_after else 0.5)  # the value of the policy it stopped with
 
 
 def test_relabelled_rewards_are_the_new_worlds_expected_rewards(tiny):

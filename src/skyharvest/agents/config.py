@@ -65,6 +65,7 @@ class ModelAidedConfig:
     sim_max_episodes: int = 2400  # adaptive: at most this many
     sim_tolerance: float = 0.005  # adaptive: stop when greedy >= (1 - tolerance) x the learned world's optimum
     sim_demonstrations: bool = True  # adaptive: the learned world's optimal flight joins the replay every batch
+    sim_sync_steps: int = 64  # adaptive: also sync the target net every this many gradient steps (0: episodes only)
     sim_parallel: int = 16  # simulated episodes stepped together (one gradient step per joint step)
     sim_reward: str = "expected"  # rewards in the learned world: its expected data, or sampled shadowing
     relabel: bool = True  # recompute stored simulated rewards in each new learned world (expected rewards)
@@ -72,8 +73,8 @@ class ModelAidedConfig:
     exploration: str = "thompson"  # real flights while uncertain: plan a posterior-sampled world; or "none"
     explore_uncertainty_m: float = 10.0  # explore while some node's posterior RMS distance exceeds this
     explore_channel_db: float = 3.0  # ... or some class's curve is uncertain by more than this at 100 m
-    plan_samples: int = 16  # model-aided-dp: plan the posterior-expected data over the most likely world and
-    # this many posterior draws (0: that world's optimum alone)
+    plan_samples: int = 16  # both model-aided methods plan / train in the posterior-expected world: step data
+    # averaged over the most likely world and this many posterior draws (0: the most likely world alone)
 
 
 @dataclass(frozen=True)
@@ -109,6 +110,7 @@ class TrainConfig:
             (m.sim_schedule in ("adaptive", "fixed"), "model.sim_schedule: must be adaptive or fixed"),
             (0 <= m.sim_min_episodes <= m.sim_max_episodes, "model: needs 0 <= sim_min_episodes <= sim_max_episodes"),
             (0 <= m.sim_tolerance < 1, "model.sim_tolerance: must be in [0, 1)"),
+            (m.sim_sync_steps >= 0, "model.sim_sync_steps: must be >= 0"),
             (m.exploration in ("thompson", "none"), "model.exploration: must be thompson or none"),
             (m.plan_samples >= 0, "model.plan_samples: must be >= 0"),
             (m.explore_uncertainty_m >= 0 and m.explore_channel_db >= 0,

@@ -37,7 +37,7 @@ from .features import ObsEncoder
 from .map_features import MapObsEncoder
 from .map_obs import MapObservation, known_city
 from .schedules import count_episode, epsilon
-from .simulate import demonstration, relabel, train_in_world, train_until_near_optimal, update_from
+from .simulate import demonstration, relabel, sim_gap, train_in_world, train_until_near_optimal, update_from
 
 METHODS = ("model-aided", "dqn", "dqn-raw", "map-dqn", "map-dqn-mlp", "model-aided-dp")
 OBS_DIM = 3  # the environment's observation [x/Lx, y/Ly, b/b_max]
@@ -215,7 +215,18 @@ class _ModelAided:
         return on_step
 
     def _learn(self) -> None:
-        self.learned_world = self.learner.update(self.log)
+        self.learner.update(self.log)
+        self.learned_world = self._expected_world()
+
+    def _expected_world(self):
+        """The world both methods train or plan in: the most likely world with its step data averaged over it
+        and ``model.plan_samples`` posterior draws (0: the most likely world alone). Seeded by the update count,
+        so resuming repeats it. A DQN trained in the most likely world bets on one estimate of a poorly seen
+        node, as a plan would; this world's optimum maximises the data expected under the posterior."""
+        if self.learner.channel is None:
+            return None
+        rng = np.random.default_rng([self.ctx.seed, 4, self.learner.updates])  # a pure function of the update
+        return self.learner.expected_world(rng, self.ctx.cfg.model.plan_samples)
 
     def _plan_exploration(self) -> None:
         """After learning: the next real flight is a posterior sample's optimum while the world is uncertain."""
@@ -224,6 +235,7 @@ class _ModelAided:
         self.explore_plan = (optimal_plan(self.learner.sample_world(self.explore_rng), self.ctx.safety).actions
                              if explore else None)
         self.info["uncertainty_m"] = self.learner.uncertainties
+        self.info["radius90_m"] = self.learner.radii90
 
     def _fly_plan(self, plan: list[int], on_step) -> None:
         it = iter(plan)
@@ -265,7 +277,7 @@ class _ModelAided:
         self.flight_offset = int(d.get("flight_offset", 0))
         self.log = MeasurementLog.from_state_dict(d["log"])
         self.learner.load_state_dict(d["learner"])
-        self.learned_world = self.learner.world()
+        self.learned_world = self._expected_world()
         self.explore_plan = d["explore_plan"]
         self.explore_rng.bit_generator.state = d["explore_rng"]
 
@@ -314,20 +326,23 @@ class ModelAidedDQN(_ModelAided, _DQNMethod):
         vec = VectorHarvest(self.learned_world, m.sim_parallel, self.ctx.penalty, m.sim_reward, self.sim_rng)
         if m.relabel:
             relabel(self.sim_buffer, vec)
+        world = self.learned_world
+        best = optimal_plan(world, vec.safety)
+        value = lambda: fly(world, greedy_rollout(  # noqa: E731
+            lambda o: self.agent.greedy(self.encoder(o)), world, vec.safety), vec.safety).expected_data
         if m.sim_schedule == "fixed":
             self.t = train_in_world(self.agent, vec, m.sim_episodes, self.sim_buffer, [self.real_buffer], self.t,
                                     self.encoder)
-            sims = m.sim_episodes
+            sims, greedy = m.sim_episodes, value()
         else:
-            world = self.learned_world
-            best = optimal_plan(world, vec.safety)
-            value = lambda: fly(world, greedy_rollout(  # noqa: E731
-                lambda o: self.agent.greedy(self.encoder(o)), world, vec.safety), vec.safety).expected_data
             demo = demonstration(vec, best.actions) if m.sim_demonstrations else None
-            self.t, sims = train_until_near_optimal(self.agent, vec, self.sim_buffer, [self.real_buffer], self.t,
-                                                    self.encoder, value, best.expected_data, m.sim_min_episodes,
-                                                    m.sim_max_episodes, m.sim_tolerance, demo)
+            self.t, sims, greedy = train_until_near_optimal(
+                self.agent, vec, self.sim_buffer, [self.real_buffer], self.t, self.encoder, value,
+                best.expected_data, m.sim_min_episodes, m.sim_max_episodes, m.sim_tolerance, demo, m.sim_sync_steps)
         self.info["sim_episodes"] = int(sims)
+        # How far the greedy flight is from the learned world's optimum after the simulated phase.
+        self.info["sim_gap"] = sim_gap(greedy, best.expected_data)
+        self.info["sim_converged"] = bool(self.info["sim_gap"] <= m.sim_tolerance)
         self._plan_exploration()
 
     def evaluation_actions(self) -> list[int]:
@@ -369,9 +384,7 @@ class ModelAidedPlanning(_ModelAided):
     def _replan(self) -> None:
         """The optimum of the posterior-expected world (``model.plan_samples``; 0: the most likely world's
         optimum), and the next real flight while the world is uncertain."""
-        rng = np.random.default_rng([self.ctx.seed, 4, self.learner.updates])  # a pure function of the update
-        world = self.learner.expected_world(rng, self.ctx.cfg.model.plan_samples)
-        self.plan = optimal_plan(world, self.ctx.safety).actions
+        self.plan = optimal_plan(self.learned_world, self.ctx.safety).actions
         self._plan_exploration()
 
     def evaluation_actions(self) -> list[int]:

@@ -43,30 +43,38 @@ def demonstration(vec: VectorHarvest, actions) -> tuple[np.ndarray, ...]:
             vec.obs_at(nxt_p, nxt_b), (nxt_b == 0).astype(np.float32))
 
 
+def sim_gap(value: float, optimum: float) -> float:
+    """1 - value / optimum, the greedy flight's shortfall in a world (0 when the optimum collects nothing);
+    never below 0: no flight beats the exact optimum, only rounding does."""
+    return max(0.0, 1.0 - value / optimum) if optimum > 0 else 0.0
+
+
 def train_until_near_optimal(agent: DQNAgent, vec: VectorHarvest, sim_buffer: ReplayBuffer,
                              extra_buffers: list[ReplayBuffer], t0: int, encode, greedy_value, optimum: float,
                              min_episodes: int, max_episodes: int, tolerance: float,
-                             demo: tuple[np.ndarray, ...] | None = None) -> tuple[int, int]:
+                             demo: tuple[np.ndarray, ...] | None = None, sync_steps: int = 0
+                             ) -> tuple[int, int, float]:
     """Simulated training in batches of ``vec.n`` episodes until the greedy flight's value in the world
     (``greedy_value()``) is within ``tolerance`` of its optimum, between ``min_episodes`` and
     ``max_episodes``. ``demo``: transitions (``demonstration``) added to the simulated buffer before every
-    batch, so the optimum's path is in the replay however rarely epsilon-greedy flies it. Returns the new t
-    and the simulated episodes run."""
+    batch, so the optimum's path is in the replay however rarely epsilon-greedy flies it. Returns the new t,
+    the simulated episodes run and the final greedy flight's value."""
     t, done = t0, 0
-    target = (1.0 - tolerance) * optimum
-    while done < max_episodes:
-        if done >= min_episodes and greedy_value() >= target:
-            break
+    while True:
+        if done >= min_episodes or done >= max_episodes:
+            value = greedy_value()
+            if sim_gap(value, optimum) <= tolerance or done >= max_episodes:
+                break
         if demo is not None:
             sim_buffer.add(*demo)
         n = min(vec.n, max_episodes - done)
-        t = train_in_world(agent, vec, n, sim_buffer, extra_buffers, t, encode)
+        t = train_in_world(agent, vec, n, sim_buffer, extra_buffers, t, encode, sync_steps)
         done += n
-    return t, done
+    return t, done, float(value)
 
 
 def train_in_world(agent: DQNAgent, vec: VectorHarvest, episodes: int, sim_buffer: ReplayBuffer,
-                   extra_buffers: list[ReplayBuffer], t0: int, encode) -> int:
+                   extra_buffers: list[ReplayBuffer], t0: int, encode, sync_steps: int = 0) -> int:
     """Run ``episodes`` simulated episodes, ``vec.n`` at a time, training after every joint step.
 
     Each gradient step samples M transitions uniformly from the simulated buffer and the extra (real)
@@ -90,6 +98,8 @@ def train_in_world(agent: DQNAgent, vec: VectorHarvest, episodes: int, sim_buffe
             if sum(len(b) for b in buffers) >= cfg.learning_starts:
                 for _ in range(cfg.updates_per_step):
                     update_from(agent, buffers, encode)
+                    if sync_steps and agent.gradient_steps % sync_steps == 0:
+                        agent.sync_target()
             for _ in range(int((active & term).sum())):
                 t = count_episode(agent, t)
             active &= ~term

@@ -1,6 +1,9 @@
 """What the channel is learned from: measurements of nodes at known (or confidently estimated) positions,
 each classified LoS / NLoS by the 3D map and reduced to unique (UAV point, node) cells.
 
+Each cell also keeps which node and which UAV point it is (``node``, ``point``), so a cell's neighbours
+along the flight are known: ``link_class`` treats the map's class as a prior and lets the data relabel it.
+
 Anchors are the paper's training set (section IV-A1). The joint learner (``joint``) adds unknown nodes
 at their estimated positions once they are placed confidently: their own measurements, LoS ones above
 all, then carry the channel where the anchors see one class only or a narrow range of distances.
@@ -28,6 +31,8 @@ class TrainingSet:
     count: np.ndarray  # (R,) measurements at the cell
     ss: np.ndarray  # (R,) sum of squared deviations from the mean
     extent: tuple[float, float, float] | None = None  # (d_min, d_max, height): where the channel is queried
+    node: np.ndarray | None = None  # (R,) node index of each cell (None: unknown, e.g. synthetic or pooled sets)
+    point: np.ndarray | None = None  # (R, 2) UAV (x, y) of each cell
 
     @property
     def n_measurements(self) -> int:
@@ -86,7 +91,10 @@ def node_training_set(log, scenario, nodes, positions) -> TrainingSet:
     los = scenario.uav_los_index.los_matrix(uav, xyz)  # (U, K'): the classes by the map the UAV knows
     d, phi = link_geometry(uav[:, None, :], xyz[None, :, :])
     have = count > 0
-    return TrainingSet(d[have], phi[have], los[have], mean[have], count[have], ss[have], query_extent(scenario))
+    node = np.broadcast_to(nodes[None, :], have.shape)[have]
+    point = np.broadcast_to(points[:, None, :], (*have.shape, 2))[have]
+    return TrainingSet(d[have], phi[have], los[have], mean[have], count[have], ss[have], query_extent(scenario),
+                       node.copy(), point.copy())
 
 
 def anchor_training_set(log, scenario) -> TrainingSet:
@@ -100,7 +108,11 @@ def anchor_training_set(log, scenario) -> TrainingSet:
 
 def concatenate(*sets: TrainingSet) -> TrainingSet:
     keys = ("distance", "elevation", "los", "mean", "count", "ss")
-    return TrainingSet(*(np.concatenate([getattr(s, k) for s in sets]) for k in keys), sets[0].extent)
+    out = TrainingSet(*(np.concatenate([getattr(s, k) for s in sets]) for k in keys), sets[0].extent)
+    if all(s.node is not None and s.point is not None for s in sets):  # cell identities only when all have them
+        out.node = np.concatenate([s.node for s in sets])
+        out.point = np.concatenate([s.point for s in sets])
+    return out
 
 
 def query_extent(scenario) -> tuple[float, float, float]:

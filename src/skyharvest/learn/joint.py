@@ -36,10 +36,11 @@ import time
 from dataclasses import dataclass, field
 
 from .channel_data import anchor_training_set, concatenate, node_training_set
-from .channel_net import ChannelNetConfig, LearnedChannel, train_channel
+from .channel_net import ChannelNetConfig, LearnedChannel
+from .link_class import LinkClassConfig, train_with_link_classes
 from .localize import GridLos, Localizer, LocalizeConfig, NodeEstimate
 from .priors import ChannelPrior, CorrectionPrior
-from .residual import with_misfit_sigmas
+from .residual import residual_correlation, with_misfit_sigmas
 
 
 @dataclass(frozen=True)
@@ -49,10 +50,19 @@ class JointConfig:
     confident_m: float = 5.0  # posterior RMS distance under which an unknown node joins the channel fit
     joint_tol_m: float = 0.5  # stop when no estimate moves more than this (and the confident set is unchanged)
     misfit_sigma: bool = True  # localize with sigma widened by the labelled data's misfit beyond the shadowing
+    # -- link classes: the map's LoS/NLoS class of a measurement cell is a prior, the data decide (link_class) --
+    class_em_rounds: int = 3  # EM rounds (relabel the cells, refit the channel); 0: the map's classes as the truth
+    class_prior_error: float = 0.2  # prior probability that the map's class of a link is wrong, in (0, 0.5)
+    class_coupling: float = 2.2  # log-odds a unanimous neighbourhood (same node, nearby UAV points) adds; 0: none
+    class_radius_m: float = 10.0  # UAV points this close (same node) are neighbours
 
     def __post_init__(self):
         if self.joint_rounds < 1 or self.confident_m < 0 or self.joint_tol_m < 0:
             raise ValueError("joint_rounds must be >= 1, confident_m and joint_tol_m >= 0")
+        self.link_classes()  # validates the class_* settings (ValueError naming the setting)
+
+    def link_classes(self) -> LinkClassConfig:
+        return LinkClassConfig(self.class_em_rounds, self.class_prior_error, self.class_coupling, self.class_radius_m)
 
 
 @dataclass
@@ -78,9 +88,12 @@ def learn_jointly(log, scenario, channel_config: ChannelNetConfig = ChannelNetCo
     localizer = Localizer(log, scenario, localize_config, seed, grid_los=grid_los)
     anchors = anchor_training_set(log, scenario)
     if not joint.joint:
-        channel = train_channel(anchors, sl, sn, channel_config, init=init, prior=prior)
+        # -- link classes (link_class): fit, then relabel the cells and refit (class_em_rounds > 0) --
+        channel, anchors, classes = train_with_link_classes(anchors, sl, sn, channel_config, init, prior,
+                                                            joint.link_classes())
         return JointFit(channel, localizer.run(channel), None,
-                        {"rounds": 1, "labelled": [], "seconds": time.perf_counter() - t0})
+                        {"rounds": 1, "labelled": [], "seconds": time.perf_counter() - t0,
+                         "relabelled_share": classes["relabelled_share"], "classes": classes})
     def pick(estimates, before):
         # hysteresis: a labelled node stays labelled up to twice the threshold, so a node whose uncertainty
         # hovers at the threshold does not cost a refit every time
@@ -98,14 +111,19 @@ def learn_jointly(log, scenario, channel_config: ChannelNetConfig = ChannelNetCo
         labelled = nodes
         data = anchors if not confident else concatenate(
             anchors, node_training_set(log, scenario, nodes, [e.position for e in confident]))
-        channel = train_channel(data, sl, sn, channel_config, init=channel, prior=prior)
+        # -- link classes (link_class): fit, then relabel the cells and refit (class_em_rounds > 0); the
+        # relabelled data are what the misfit and the correction below are computed from --
+        channel, data, classes = train_with_link_classes(data, sl, sn, channel_config, channel, prior,
+                                                         joint.link_classes())
         fits.append({"labelled": [int(k) for k in nodes], "warm_start": channel.info["warm_start"],
-                     "iterations": channel.info["iterations"]})
+                     "iterations": channel.info["iterations"], "classes": classes})
         searched = with_misfit_sigmas(channel, data) if joint.misfit_sigma else channel
         if joint.misfit_sigma:
             fits[-1]["misfit_db"] = searched.info["misfit_db"]
         correction = CorrectionPrior.from_data(data, searched.sigma_los, searched.sigma_nlos, prior)
-        new = localizer.run(searched, correction, previous=starts)
+        overcount = residual_correlation(data, searched, localize_config.model_error_radius_m)
+        fits[-1]["model_tempering"] = overcount
+        new = localizer.run(searched, correction, previous=starts, model_tempering=overcount)
         rounds += 1
         moved = math.inf if estimates is None else max(math.dist(a.position, b.position)
                                                         for a, b in zip(estimates, new))
@@ -115,6 +133,7 @@ def learn_jointly(log, scenario, channel_config: ChannelNetConfig = ChannelNetCo
         if moved <= joint.joint_tol_m:
             break
     info = {"rounds": rounds, "labelled": [int(k) for k in labelled], "fits": fits, "seconds": time.perf_counter() - t0,
-            "correction_sd_100m_db": {"los": correction.sd_at(100.0, True), "nlos": correction.sd_at(100.0, False)}}
+            "correction_sd_100m_db": {"los": correction.sd_at(100.0, True), "nlos": correction.sd_at(100.0, False)},
+            "relabelled_share": fits[-1]["classes"]["relabelled_share"], "classes": fits[-1]["classes"]}
     return JointFit(channel, estimates, correction, info)
 

@@ -118,6 +118,13 @@ class WorldLearner:
             return None
         return [float(e.uncertainty_m) for e in self.node_estimates]
 
+    @property
+    def radii90(self) -> list[float] | None:
+        """Radius (m) around each unknown node's estimate holding it with 90 % posterior probability."""
+        if self.channel is None:
+            return None
+        return [None if e.radius90_m is None else float(e.radius90_m) for e in self.node_estimates]
+
     def update(self, log):
         """Relearn the channel and the nodes from the whole log, and return the learned world."""
         from .localize import GridLos, scan_grid
@@ -149,7 +156,7 @@ class WorldLearner:
             "correction": None if self.correction is None else self.correction.precision.copy(),
             "estimates": [{"node": e.node, "position": np.asarray(e.position, dtype=float).copy(),
                            "objective": e.objective, "measurements": e.measurements,
-                           "uncertainty_m": e.uncertainty_m, "tempering": e.tempering,
+                           "uncertainty_m": e.uncertainty_m, "radius90_m": e.radius90_m, "tempering": e.tempering,
                            "posterior": None if e.posterior is None else e.posterior.state_dict()}
                           for e in self.node_estimates],
         }
@@ -162,7 +169,7 @@ class WorldLearner:
         self.correction = None if d.get("correction") is None else CorrectionPrior(np.asarray(d["correction"], float))
         self.node_estimates = [
             NodeEstimate(int(e["node"]), np.asarray(e["position"], dtype=float), float(e["objective"]),
-                         int(e["measurements"]), uncertainty_m=e.get("uncertainty_m"),
+                         int(e["measurements"]), uncertainty_m=e.get("uncertainty_m"), radius90_m=e.get("radius90_m"),
                          posterior=None if e.get("posterior") is None else NodePosterior.from_state_dict(e["posterior"]),
                          tempering=float(e.get("tempering", 1.0)))
             for e in d["estimates"]]

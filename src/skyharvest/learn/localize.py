@@ -51,15 +51,16 @@ log-distance correction of each class out of the likelihood, in closed form per 
     -2 log p(g | c) = L*(c) - t' (S + P)^-1 t + log det(S + P) - log det P      (per class)
 
 so a candidate is judged with the best correction it can have, minus an Occam charge for needing it.
-With ``correction=None`` (the paper's anchors-only recipe) it is eq. 18 exactly.
+With ``correction=None`` and ``link_prior=None`` (the map taken as a fact) it is eq. 18 exactly.
 
-Uncertainty: each node's posterior over its position is kept as weighted points (``NodePosterior``): a
-fine local grid (exact objective) around the estimate and around every other zoomed start that is not
-negligible, and the coarse scan's points away from all of them (robust objective), weighted by
-exp(-(L - L_min) / 2T). T >= 1 tempers the
-likelihood by the reduced chi-square of the fit at the estimate, so a channel that fits worse than its
-sigmas say widens the posterior instead of making it overconfident. ``uncertainty_m`` is the posterior's
-root-mean-square distance from the estimate; posterior sampling (``posterior``) draws from the points.
+Uncertainty: each node's posterior over its position is kept as weighted cells (``NodePosterior``), each
+cell's mass from an even sampling of it times its area (``Localizer._posterior``: the landscape is a
+patchwork, so the optimised estimate must not stand for its neighbourhood), weighted by
+exp(-(L - L_min) / 2T) with T >= 1 the reduced chi-square of the fit at the estimate (a channel that fits
+worse than its sigmas say widens the posterior instead of making it overconfident). ``uncertainty_m`` is
+the posterior's RMS distance from the estimate, ``radius90_m`` the radius around it that holds 90 % of the
+mass; posterior sampling (``posterior``) draws from the cells. Each link's LoS/NLoS class is latent
+(``link_prior``): the map's class is its prior, so a wrong map or a shadow edge costs a bounded price.
 """
 
 from __future__ import annotations
@@ -88,9 +89,15 @@ class LocalizeConfig:
     scan_cap: float | None = 9.0  # robust truncation (sigma^2 units) of the coarse scan's misfit; None: exact
     scan_flip: float | None = 2.0  # the scan may take the other class at this price (sigma^2 units); None: never
     robust_zoom: int = 1  # the first zoom levels scored like the scan (the rest, and the swarm, exactly)
+    link_prior: float | None = 0.01  # P(the 3D map's LoS/NLoS class of a link is wrong); None: the map is a fact
+    model_error_radius_m: float = 50.0  # posteriors tempered by the labelled residuals' correlation within this; 0: off
     pso: PSOConfig = field(default_factory=lambda: PSOConfig(n_particles=12, iterations=20, patience=8, tol=1e-9))
     table_step: float = 0.05  # ground-distance step of the tabulated channel (m)
-    posterior_step: float = 2.0  # step of the local posterior grid around each estimate (m)
+    posterior_step: float = 2.0  # step of the posterior grid over every refined scan cell (m)
+    posterior_fine_step: float = 0.5  # step of the finest posterior grid, around the estimate and each basin (m)
+    posterior_fine_half: float = 4.0  # half-width of that finest grid (m)
+    posterior_cut: float = 30.0  # scan cells within 2 T x this of the scan's best are refined on the posterior grid
+    posterior_cells: int = 150  # at most this many scan cells refined (the best), with their neighbours
     chunk: int = 512  # candidates evaluated at once (bounds memory: chunk x measurement points)
 
     def __post_init__(self):
@@ -99,6 +106,16 @@ class LocalizeConfig:
                 and self.chunk >= 1):
             raise ValueError("grid_step, zoom, table_step and posterior_step must be > 0, n_starts and chunk "
                              ">= 1, distances >= 0")
+        if not (0 < self.posterior_fine_step <= self.posterior_step <= self.grid_step):
+            raise ValueError("posterior_fine_step, posterior_step and grid_step must satisfy "
+                             f"0 < posterior_fine_step <= posterior_step <= grid_step (got {self.posterior_fine_step}, "
+                             f"{self.posterior_step}, {self.grid_step})")
+        if self.link_prior is not None and not 0.0 < self.link_prior < 0.5:
+            raise ValueError(f"link_prior must be in (0, 0.5), or None for a map taken as a fact (got {self.link_prior})")
+        if not self.model_error_radius_m >= 0:
+            raise ValueError(f"model_error_radius_m must be >= 0 (got {self.model_error_radius_m})")
+        if not (self.posterior_fine_half >= 0 and self.posterior_cut > 0 and self.posterior_cells >= 0):
+            raise ValueError("posterior_fine_half must be >= 0, posterior_cut > 0 and posterior_cells >= 0")
 
 
 @dataclass
@@ -112,12 +129,15 @@ class NodeEstimate:
     uncertainty_m: float | None = None  # posterior RMS distance from the estimate
     posterior: "NodePosterior | None" = None
     tempering: float = 1.0  # T of the posterior (reduced chi-square of the fit at the estimate, >= 1)
+    radius90_m: float | None = None  # radius around the estimate holding the node with 90 % posterior probability
 
     def to_json(self) -> dict:
         out = {"node": int(self.node), "position": [float(v) for v in self.position],
                "objective": float(self.objective), "measurements": int(self.measurements)}
         if self.uncertainty_m is not None:
             out["uncertainty_m"] = float(self.uncertainty_m)
+        if self.radius90_m is not None:
+            out["radius90_m"] = float(self.radius90_m)
         if self.error_m is not None:
             out["error_m"] = float(self.error_m)
         return out
@@ -141,6 +161,21 @@ class NodePosterior:
     def rms_distance(self, center) -> float:
         d2 = ((self.points - np.asarray(center, dtype=float)) ** 2).sum(axis=1) + 2.0 * self.half**2 / 3.0
         return float(np.sqrt((self.weights * d2).sum()))
+
+    def radius(self, center, probability: float = 0.9, split: int = 4) -> float:
+        """The smallest r with posterior mass >= ``probability`` within r of ``center``: each point's cell is
+        split into split x split equal parts, each at its own distance (a cell straddling the circle counts
+        in part)."""
+        if not 0.0 < probability < 1.0:
+            raise ValueError(f"probability must be in (0, 1) (got {probability})")
+        u = (np.arange(split) + 0.5) / split * 2.0 - 1.0  # sub-cell centres in [-1, 1]
+        ox, oy = np.meshgrid(u, u, indexing="ij")
+        sub = self.points[:, None, :] + self.half[:, None, None] * np.stack([ox.ravel(), oy.ravel()], axis=1)[None]
+        d = np.hypot(*(sub - np.asarray(center, dtype=float)).transpose(2, 0, 1)).ravel()
+        w = np.repeat(self.weights / split**2, split**2)
+        order = np.argsort(d, kind="stable")
+        mass = np.cumsum(w[order])
+        return float(d[order][min(int(np.searchsorted(mass, probability * mass[-1])), len(d) - 1)])
 
     def state_dict(self) -> dict:
         return {"points": self.points.copy(), "weights": self.weights.copy(), "half": self.half.copy()}
@@ -301,25 +336,27 @@ class Localizer:
         self.grid_los = grid_los.columns(self.points)  # (G, U)
 
     def run(self, channel: LearnedChannel, correction: CorrectionPrior | None = None,
-            previous: dict | None = None) -> list[NodeEstimate]:
+            previous: dict | None = None, model_tempering: float | None = None) -> list[NodeEstimate]:
         """Every node's estimate; ``previous``: node -> an earlier (confident) estimate of it, searched from
-        as well as the scan's starts."""
+        as well as the scan's starts; ``model_tempering``: the likelihood's overcount from correlated model
+        error found in the labelled data (``residual.residual_correlation``); each posterior is tempered by
+        it or by its own node's overcount at the estimate, whichever is larger (None: neither)."""
         if len(self.nodes) == 0:
             return []
         lx, ly = self.scenario.city.size
         table = channel.table(self.altitude - self.node_height, math.hypot(lx, ly) + 1.0, self.config.table_step)
         previous = previous or {}
-        return [self._one(col, int(k), table, channel, correction, previous.get(int(k)))
+        return [self._one(col, int(k), table, channel, correction, previous.get(int(k)), model_tempering)
                 for col, k in enumerate(self.nodes)]
 
     def _one(self, col: int, k: int, table: GainTable, channel: LearnedChannel, correction,
-             previous: np.ndarray | None = None) -> NodeEstimate:
+             previous: np.ndarray | None = None, model_tempering: float | None = None) -> NodeEstimate:
         config, fmap = self.config, self.fmap
         t0 = time.perf_counter()
         have = self.count[:, col] > 0
         obj = NodeObjective(self.points, self.count[:, col], self.mean[:, col], self.ss[:, col], table,
                             channel.sigma_los, channel.sigma_nlos, self.scenario.uav_los_index, self.altitude,
-                            self.node_height, correction, config.chunk)
+                            self.node_height, correction, config.chunk, config.link_prior)
         scan = obj.values(self.grid, self.grid_los[:, have], cap=config.scan_cap, flip=config.scan_flip)
         minima = local_minima(self.grid, scan, config.grid_step)
         starts = _pick_starts(self.grid, scan, config.n_starts, config.start_separation, minima)
@@ -347,28 +384,82 @@ class Localizer:
         res = pso(obj, lo, hi, rng, config.pso, init=init, constraint=fmap.project)
         best_x, best_f = (res.x, res.f) if res.f < best_f else (s, best_f)
         best_x = np.asarray(best_x, dtype=float).copy()
+        # the fit's excess scatter, times the overcount of correlated model error: the labelled nodes' (given)
+        # or this node's own at its estimate, whichever is larger
         tempering = max(1.0, obj.fit_chi2(best_x))
+        if model_tempering is not None:
+            tempering *= max(1.0, model_tempering, obj.overcount(best_x, config.model_error_radius_m))
         # other basins enter the posterior where their weight is not negligible
         others = [b for b, f in basins[1:] if (f - best_f) / (2.0 * tempering) < 30.0]
         posterior = self._posterior(obj, scan, [best_x] + others, tempering)
         return NodeEstimate(k, best_x, float(best_f), obj.n_measurements, seconds=time.perf_counter() - t0,
-                            uncertainty_m=posterior.rms_distance(best_x), posterior=posterior, tempering=tempering)
+                            uncertainty_m=posterior.rms_distance(best_x), posterior=posterior, tempering=tempering,
+                            radius90_m=posterior.radius(best_x, 0.9))
 
     def _posterior(self, obj: NodeObjective, scan: np.ndarray, basins: list, tempering: float) -> NodePosterior:
-        """A fine local grid (exact objective) around the estimate and every other refined start, and the
-        scan's points farther than one grid step from all of them (robust objective, which never exceeds
-        the exact one: their weight errs on the broad side). One tempered weighting over all of them."""
-        g, step = self.config.grid_step, self.config.posterior_step
+        """The node's posterior as weighted cells, sampled without favouring the estimate.
+
+        The landscape is a patchwork (classes flip along shadow edges), so a cell's mass must come from an
+        even sampling of it: a point the search optimised (the estimate) stands for its own neighbourhood
+        no better than any other sample. Three resolutions:
+
+        * the finest grid (``posterior_fine_step``, +- ``posterior_fine_half``) around the estimate and every
+          other refined basin, exact objective;
+        * the posterior grid (``posterior_step``) over every scan cell that may hold mass: the
+          ``posterior_cells`` best cells whose robust scan value is within 2 T ``posterior_cut`` of the
+          scan's best, their 8 neighbours and the cells around each basin, exact objective;
+        * the coarse scan point (robust objective, which never exceeds the exact one) for every other cell.
+
+        Each point weighs exp(-(L - L_min) / 2T) times its cell's area.
+        """
+        cfg, fmap = self.config, self.fmap
+        g, step, fine = cfg.grid_step, cfg.posterior_step, cfg.posterior_fine_step
         centers = [np.asarray(basins[0], dtype=float)]
         for b in basins[1:]:
             if all(math.dist(b, c) > g for c in centers):
                 centers.append(np.asarray(b, dtype=float))
-        local = np.vstack([self.fmap.grid(step, offset=c, lower=c - g, upper=c + g) for c in centers])
-        far = np.all([np.hypot(*(self.grid - c).T) > g for c in centers], axis=0)
-        points = np.vstack([self.grid[far], local])
-        values = np.concatenate([scan[far], obj.values(local)])
-        weights = posterior_weights(values, tempering)
-        half = np.concatenate([np.full(int(far.sum()), g / 2), np.full(len(local), step / 2)])
+        # scan cells to refine: the promising ones, their neighbours, and those around every basin
+        ok = np.isfinite(scan)
+        refine = np.zeros(len(self.grid), dtype=bool)
+        if ok.any():
+            near = np.flatnonzero(ok & (scan - scan[ok].min() <= 2.0 * tempering * cfg.posterior_cut))
+            refine[near[np.argsort(scan[near], kind="stable")][: cfg.posterior_cells]] = True
+        ij = np.rint((self.grid - self.grid[0]) / g).astype(np.int64)
+        index = {(int(a), int(b)): n for n, (a, b) in enumerate(ij)}
+        for n in np.flatnonzero(refine):
+            for di in (-1, 0, 1):
+                for dj in (-1, 0, 1):
+                    m = index.get((int(ij[n, 0]) + di, int(ij[n, 1]) + dj))
+                    if m is not None:
+                        refine[m] = True
+        for c in centers:
+            refine |= np.max(np.abs(self.grid - c), axis=1) <= g
+        # the finest squares around the basins (a later square skips what an earlier one covers)
+        fine_pts, reach = [], cfg.posterior_fine_half + fine / 2
+        for i, c in enumerate(centers):
+            sq = c + fine * np.stack(np.meshgrid(*(np.arange(-round(cfg.posterior_fine_half / fine),
+                                                             round(cfg.posterior_fine_half / fine) + 1),) * 2,
+                                                 indexing="ij"), axis=-1).reshape(-1, 2)
+            for prev in centers[:i]:
+                sq = sq[np.max(np.abs(sq - prev), axis=1) > reach]
+            fine_pts.append(sq)
+        fine_pts = np.vstack(fine_pts)
+        # the posterior grid over the refined cells, outside the finest squares
+        m = max(1, int(round(g / step)))
+        sub_half = g / (2 * m)
+        offs = (np.arange(m) + 0.5) * (g / m) - g / 2
+        sub = np.stack(np.meshgrid(offs, offs, indexing="ij"), axis=-1).reshape(-1, 2)
+        mid = (self.grid[refine][:, None, :] + sub[None]).reshape(-1, 2)
+        for c in centers:
+            mid = mid[np.max(np.abs(mid - c), axis=1) > reach]
+        exact = np.vstack([fine_pts, mid])
+        kept = fmap.feasible(exact) if len(exact) else np.zeros(0, dtype=bool)
+        exact = exact[kept]
+        half_exact = np.concatenate([np.full(len(fine_pts), fine / 2), np.full(len(mid), sub_half)])[kept]
+        points = np.vstack([self.grid[~refine], exact])
+        values = np.concatenate([scan[~refine], obj.values(exact)])
+        half = np.concatenate([np.full(int((~refine).sum()), g / 2), half_exact])
+        weights = posterior_weights(values - 2.0 * tempering * np.log((2.0 * half) ** 2), tempering)
         keep = weights > 1e-12 * weights.max()
         return NodePosterior(points[keep], weights[keep] / weights[keep].sum(), half[keep])
 

@@ -27,7 +27,7 @@ class NodeObjective:
 
     def __init__(self, points_xy, count, mean, ss, table: GainTable, sigma_los: float, sigma_nlos: float,
                  los_index, altitude: float, node_height: float, correction: CorrectionPrior | None = None,
-                 chunk: int = 512):
+                 chunk: int = 512, link_prior: float | None = None):
         keep = np.asarray(count) > 0
         self.points_xy = np.ascontiguousarray(np.asarray(points_xy, dtype=float)[keep])
         self.uav_xyz = np.column_stack([self.points_xy, np.full(len(self.points_xy), float(altitude))])
@@ -54,6 +54,9 @@ class NodeObjective:
         self._logd = np.ascontiguousarray(table.log_distance if table.log_distance is not None
                                           else np.zeros(table.values.shape[1]), dtype=float)
         self.chunk = int(chunk)
+        if link_prior is not None and not 0.0 < link_prior < 0.5:
+            raise ValueError(f"link_prior must be in (0, 0.5) or None (got {link_prior})")
+        self.link_prior = link_prior  # P(the map's class of a link is wrong); None: the map is right
         self.evaluations = 0
 
     @property
@@ -104,7 +107,8 @@ class NodeObjective:
                           self.mean, X0, np.ascontiguousarray(los, dtype=np.bool_), self.weight[0], self.weight[1],
                           self.scatter[0], self.scatter[1], self.base_los - self.scatter[1], self.count,
                           self._precision, self._prior_logdet, self.correction is not None,
-                          math.nan if cap is None else float(cap), math.nan if flip is None else float(flip))
+                          math.nan if cap is None else float(cap), math.nan if flip is None else float(flip),
+                          math.nan if self.link_prior is None else float(self.link_prior))
 
     def _values_reference(self, c, los, cap, flip=None):
         """The numpy form of ``_values`` (its test oracle): (C, U) arrays throughout."""
@@ -136,6 +140,11 @@ class NodeObjective:
             cost = np.minimum(cost, np.where(los, self.scatter[1] + log_ratio, self.scatter[0]) + self.count * cap)
             if flip is not None:  # the other class at a price: a link a few metres from a shadow edge
                 cost = np.minimum(cost, np.where(los, cost_n, cost_l) + self.count * flip)
+        if self.link_prior is not None:  # each link's class latent, the map's with probability 1 - link_prior
+            e = self.link_prior
+            a, b = cost - 2.0 * math.log1p(-e), np.where(los, cost_n, cost_l) - 2.0 * math.log(e)
+            lo = np.minimum(a, b)
+            cost = lo - 2.0 * np.log1p(np.exp(-(np.maximum(a, b) - lo) / 2.0))
         return cost.sum(axis=1) + extra
 
     def _correction(self, mask, r, x, z: int):
@@ -150,18 +159,37 @@ class NodeObjective:
         coef = np.column_stack([(a22 * t0 - a12 * t1) / det, (a11 * t1 - a12 * t0) / det])
         return coef, np.log(det) - self._prior_logdet[z]
 
-    def fit_chi2(self, cand) -> float:
-        """Reduced chi-square of the fit at one candidate: residual sum of squares over sigma^2, per measurement."""
+    def _fit_residuals(self, cand):
+        """At one candidate, per point: its class by the map, and the residual of its mean after the correction."""
         c = np.atleast_2d(np.asarray(cand, dtype=float))[:1]
         los = self.los(c)
         (r_n, r_l), x = self._residuals(c)
-        total = 0.0
+        out = np.zeros(los.shape)
         for z, (mask, r) in enumerate(((~los, r_n), (los, r_l))):
             if self.correction is not None:
                 coef, _ = self._correction(mask, r, x, z)
                 r = r - coef[:, 0:1] - coef[:, 1:2] * x
-            total += float((mask * (self.weight[z] * r**2 + self.scatter[z])).sum())
-        return total / max(self.n_measurements, 1)
+            out = np.where(mask, r, out)
+        return los[0], out[0]
+
+    def fit_chi2(self, cand) -> float:
+        """Reduced chi-square of the fit at one candidate: residual sum of squares over sigma^2, per measurement."""
+        los, r = self._fit_residuals(cand)
+        total = np.where(los, self.weight[1] * r**2 + self.scatter[1], self.weight[0] * r**2 + self.scatter[0]).sum()
+        return float(total) / max(self.n_measurements, 1)
+
+    def overcount(self, cand, radius_m: float) -> float:
+        """``residual.residual_correlation`` of this node's own points at one candidate: how much the fit's
+        residuals there are correlated along the flight (>= 1; 1 for ``radius_m`` 0)."""
+        if radius_m <= 0:
+            return 1.0
+        los, r = self._fit_residuals(cand)
+        z = r * np.sqrt(np.where(los, self.weight[1], self.weight[0]))
+        p = self.points_xy
+        near = np.hypot(p[:, None, 0] - p[None, :, 0], p[:, None, 1] - p[None, :, 1]) <= radius_m
+        np.fill_diagonal(near, False)
+        squares = float(z @ z)
+        return max(1.0, 1.0 + float(z @ (near @ z)) / squares) if squares > 0 else 1.0
 
 
 @njit(cache=True, inline="always")
@@ -185,10 +213,13 @@ def _class_correction(use, r, x, w, P, logdet0, U):
 
 @njit(cache=True)
 def _objective(cx, cy, px, py, step, values, logd, mean, x0, los, w0, w1, sc0, sc1, log_ratio, count,
-               precision, prior_logdet, corr, cap, flip):
+               precision, prior_logdet, corr, cap, flip, link_prior):
     C, U, n = len(cx), len(px), values.shape[1]
     top = n - 1.0
     robust, flipping = not math.isnan(cap), not math.isnan(flip)  # NaN: not used
+    soft = not math.isnan(link_prior)
+    p_map = -2.0 * math.log1p(-link_prior) if soft else 0.0
+    p_other = -2.0 * math.log(link_prior) if soft else 0.0
     out = np.empty(C)
     r_n, r_l, x = np.empty(U), np.empty(U), np.empty(U)
     m_n, m_l = np.empty(U), np.empty(U)
@@ -241,6 +272,11 @@ def _objective(cx, cy, px, py, step, values, logd, mean, x0, los, w0, w1, sc0, s
                     cost = min(cost, sc0[u] + count[u] * cap)
                     if flipping:
                         cost = min(cost, cost_l + count[u] * flip)
+            if soft:  # the link's class latent: -2 log((1 - e) exp(-cost / 2) + e exp(-other / 2))
+                a_ = cost + p_map
+                b_ = (cost_n if los[a, u] else cost_l) + p_other
+                lo = min(a_, b_)
+                cost = lo - 2.0 * math.log1p(math.exp(-(max(a_, b_) - lo) / 2.0))
             total += cost
         out[a] = total + extra
     return out

@@ -1,4 +1,4 @@
-"""The residual the learned curves cannot explain, as extra noise per LoS class (issue 12).
+"""The residual the learned curves cannot explain: extra noise per LoS class, and its correlation along the flight.
 
 When the truth is ray-traced, the learned channel psi(d, phi, class) is a misspecified model: reflections and
 diffraction make the true NLoS gain depend on where the link is, not only on (d, phi). On the ray-traced paper
@@ -44,3 +44,33 @@ def with_misfit_sigmas(channel, training_set):
     return dataclasses.replace(channel, sigma_los=float(np.hypot(channel.sigma_los, b[True])),
                                sigma_nlos=float(np.hypot(channel.sigma_nlos, b[False])),
                                info={**channel.info, "misfit_db": {"los": b[True], "nlos": b[False]}})
+
+
+def residual_correlation(training_set, channel, radius_m: float) -> float:
+    """How many measurement points one independent one is worth, from the labelled cells' residuals.
+
+    A channel model that misses something the truth has (reflections, diffraction, a wrong map) leaves
+    residuals that are correlated along the flight, and the likelihood then counts the same error many
+    times: its log-ratios between candidate positions are too large by about the factor returned,
+    1 + sum_{i != j} z_i z_j / sum_i z_i^2 over pairs of cells of the same node whose UAV points are at
+    most ``radius_m`` apart (z the cell means' standardized residuals), pooled over the labelled nodes and
+    floored at 1. With the segmented truth the residuals are independent and it is about 1 (paper: 1.2);
+    on the ray-traced paper scenario the anchors give 12-19. The localizer tempers every posterior by it.
+    """
+    node, point = training_set.node, training_set.point
+    if radius_m <= 0 or node is None or point is None or len(node) == 0:
+        return 1.0
+    los = np.asarray(training_set.los, bool)
+    pred = np.asarray(channel.mean_gain_db(training_set.distance, training_set.elevation, los), float)
+    n = np.asarray(training_set.count, float)
+    sigma = np.where(los, channel.sigma_los, channel.sigma_nlos)
+    z = (np.asarray(training_set.mean, float) - pred) * np.sqrt(n) / sigma
+    cross = squares = 0.0
+    for k in np.unique(node):
+        m = np.flatnonzero((node == k) & (n > 0))
+        p, zk = np.asarray(point, float)[m], z[m]
+        near = np.hypot(p[:, None, 0] - p[None, :, 0], p[:, None, 1] - p[None, :, 1]) <= radius_m
+        np.fill_diagonal(near, False)
+        cross += float(zk @ (near @ zk))
+        squares += float(zk @ zk)
+    return max(1.0, 1.0 + cross / squares) if squares > 0 else 1.0
