@@ -248,3 +248,24 @@ def test_model_tempering_widens_the_posterior():
     assert wide.tempering >= 9.0 * plain.tempering - 1e-9
     assert 2.0 < wide.radius90_m / plain.radius90_m < 4.5
 
+
+
+def test_posterior_draws_read_the_learned_channel_from_its_table(paper, paper_world):
+    """The tabulated channel (posterior draws' gains) agrees with the network it tabulates to 0.01 dB on the
+    paper lattice's links, both classes; and a draw's anchors keep their known positions."""
+    from skyharvest.learn.learned_world import fly_random_safe
+    from skyharvest.learn.learner import WorldLearner
+
+    log = MeasurementLog.for_scenario(paper)
+    fly_random_safe(paper_world, log, 1, 0)
+    learner = WorldLearner(paper, seed=0)
+    learner.update(log)
+    tab = learner._tabulated()
+    w = paper_world
+    exact = learner.channel.mean_gain_db(w.distance, w.elevation, w.los)
+    for los in (w.los, ~w.los):
+        np.testing.assert_allclose(tab.mean_gain_db(w.distance, w.elevation, los),
+                                   learner.channel.mean_gain_db(w.distance, w.elevation, los), atol=0.01)
+    assert np.abs(exact).min() > 10  # a gain in dB, not a zero table
+    draw = learner.sample_world(np.random.default_rng(1))
+    np.testing.assert_array_equal(draw.nodes_xy[paper.known], paper.nodes_xy[paper.known])

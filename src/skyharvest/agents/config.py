@@ -65,7 +65,9 @@ class ModelAidedConfig:
     sim_max_episodes: int = 2400  # adaptive: at most this many
     sim_tolerance: float = 0.005  # adaptive: stop when greedy >= (1 - tolerance) x the learned world's optimum
     sim_demonstrations: bool = True  # adaptive: the learned world's optimal flight joins the replay every batch
-    sim_sync_steps: int = 64  # adaptive: also sync the target net every this many gradient steps (0: episodes only)
+    gamma: float = 0.999  # model-aided DQN's discount, in place of dqn.gamma (the paper's 0.99): near 1, so that it
+    # trains towards the undiscounted data the DP optimum and the score count (1: exactly; slower from scratch)
+    sim_sync_steps: int = 64  # adaptive: also sync the target every this many gradient steps (0: N_target episodes)
     sim_parallel: int = 16  # simulated episodes stepped together (one gradient step per joint step)
     sim_reward: str = "expected"  # rewards in the learned world: its expected data, or sampled shadowing
     relabel: bool = True  # recompute stored simulated rewards in each new learned world (expected rewards)
@@ -111,6 +113,7 @@ class TrainConfig:
             (0 <= m.sim_min_episodes <= m.sim_max_episodes, "model: needs 0 <= sim_min_episodes <= sim_max_episodes"),
             (0 <= m.sim_tolerance < 1, "model.sim_tolerance: must be in [0, 1)"),
             (m.sim_sync_steps >= 0, "model.sim_sync_steps: must be >= 0"),
+            (0 < m.gamma <= 1, "model.gamma: must be in (0, 1]"),
             (m.exploration in ("thompson", "none"), "model.exploration: must be thompson or none"),
             (m.plan_samples >= 0, "model.plan_samples: must be >= 0"),
             (m.explore_uncertainty_m >= 0 and m.explore_channel_db >= 0,

@@ -18,7 +18,7 @@ and optionally ``localization_error()`` / ``estimated_positions()``; ``train`` d
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import torch
@@ -287,10 +287,14 @@ class ModelAidedDQN(_ModelAided, _DQNMethod):
     simulated training until the greedy flight is within ``sim_tolerance`` of the learned world's DP
     optimum (``sim_schedule = "adaptive"``; the paper's fixed I is ``"fixed"``), with that optimum's flight
     replayed among the simulated episodes (``sim_demonstrations``), on simulated transitions whose rewards
-    are recomputed in each new learned world (``relabel``)."""
+    are recomputed in each new learned world (``relabel``), discounted by ``model.gamma`` (near 1: a
+    0.99-discounted optimum can be further from the DP optimum than ``sim_tolerance``), with extra target
+    syncs every ``sim_sync_steps`` gradient steps. ``episode_info`` reports ``sim_gap`` and ``sim_converged``."""
 
     def __init__(self, ctx: RunContext):
-        super().__init__(ctx, ObsEncoder(ctx.world, ctx.cfg.obs_encoding))
+        # Its TD targets use model.gamma (0.999), not dqn.gamma: the DP optimum it trains towards is undiscounted.
+        super().__init__(ctx, ObsEncoder(ctx.world, ctx.cfg.obs_encoding),
+                         replace(ctx.cfg.dqn, gamma=ctx.cfg.model.gamma))
         self._init_learning(ctx)
         self.sim_buffer = ReplayBuffer(ctx.cfg.dqn.buffer_size, OBS_DIM)
         self.sim_rng = np.random.default_rng([ctx.seed, 1])

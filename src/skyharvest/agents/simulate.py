@@ -57,8 +57,9 @@ def train_until_near_optimal(agent: DQNAgent, vec: VectorHarvest, sim_buffer: Re
     """Simulated training in batches of ``vec.n`` episodes until the greedy flight's value in the world
     (``greedy_value()``) is within ``tolerance`` of its optimum, between ``min_episodes`` and
     ``max_episodes``. ``demo``: transitions (``demonstration``) added to the simulated buffer before every
-    batch, so the optimum's path is in the replay however rarely epsilon-greedy flies it. Returns the new t,
-    the simulated episodes run and the final greedy flight's value."""
+    batch, so the optimum's path is in the replay however rarely epsilon-greedy flies it. ``sync_steps``:
+    see ``train_in_world``. Returns the new t, the simulated episodes run and the value of the greedy flight
+    it stopped with (measured after the last batch, also when ``max_episodes`` ends it)."""
     t, done = t0, 0
     while True:
         if done >= min_episodes or done >= max_episodes:
@@ -80,6 +81,11 @@ def train_in_world(agent: DQNAgent, vec: VectorHarvest, episodes: int, sim_buffe
     Each gradient step samples M transitions uniformly from the simulated buffer and the extra (real)
     buffers together. ``t`` counts episodes as in Algorithm 1: epsilon decays with it, and the target net
     is synced whenever it reaches a multiple of N_target (``schedules.count_episode``). Returns the new t.
+
+    ``sync_steps`` > 0 also syncs the target every that many gradient steps (the agent's count, so resuming
+    keeps the phase). The episodes of a batch end together, at its end, so the episode rule alone syncs in
+    its last joint steps only: every TD target of a batch bootstraps from one frozen net, and the value of a
+    long flight (a long hover far from where it pays) moves back about one step per batch of ``vec.n``.
     """
     cfg = agent.cfg
     t = t0

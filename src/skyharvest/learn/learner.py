@@ -198,13 +198,27 @@ class WorldLearner:
         for e in self.node_estimates:
             if e.posterior is not None:
                 nodes[e.node] = e.posterior.sample(rng, fmap)[0]
-        channel = self.channel
+        channel = self._tabulated()
         if self.correction is not None:
             cov = self.correction.covariance()
             draw = np.stack([rng.multivariate_normal(np.zeros(2), cov[z]) for z in (0, 1)])
             channel = CorrectedChannel(channel, draw)
         return World.from_scenario(self.scenario, nodes_xy=nodes, channel=channel, name="posterior sample",
                                    uav_map=True)
+
+    def _tabulated(self):
+        """The learned channel as a table (cached per fit): what posterior draws read their gains from."""
+        import math
+
+        from .priors import TabulatedChannel
+
+        if getattr(self, "_table_for", None) is not self.channel:
+            sc = self.scenario
+            lx, ly = sc.city.size
+            table = self.channel.table(sc.uav.altitude - sc.node_height, math.hypot(lx, ly) + 1.0,
+                                       self.config.localize.table_step)
+            self._table, self._table_for = TabulatedChannel(self.channel, table), self.channel
+        return self._table
 
     def expected_world(self, rng: np.random.Generator, samples: int):
         """The most likely world with its step data averaged over it and ``samples`` posterior draws.

@@ -403,8 +403,9 @@ class Localizer:
         even sampling of it: a point the search optimised (the estimate) stands for its own neighbourhood
         no better than any other sample. Three resolutions:
 
-        * the finest grid (``posterior_fine_step``, +- ``posterior_fine_half``) around the estimate and every
-          other refined basin, exact objective;
+        * the finest grids, exact objective: a quarter of ``posterior_fine_step`` over +-1 m around the
+          estimate, and ``posterior_fine_step`` over +- ``posterior_fine_half`` around it and every other
+          refined basin;
         * the posterior grid (``posterior_step``) over every scan cell that may hold mass: the
           ``posterior_cells`` best cells whose robust scan value is within 2 T ``posterior_cut`` of the
           scan's best, their 8 neighbours and the cells around each basin, exact objective;
@@ -434,28 +435,32 @@ class Localizer:
                         refine[m] = True
         for c in centers:
             refine |= np.max(np.abs(self.grid - c), axis=1) <= g
-        # the finest squares around the basins (a later square skips what an earlier one covers)
-        fine_pts, reach = [], cfg.posterior_fine_half + fine / 2
-        for i, c in enumerate(centers):
-            sq = c + fine * np.stack(np.meshgrid(*(np.arange(-round(cfg.posterior_fine_half / fine),
-                                                             round(cfg.posterior_fine_half / fine) + 1),) * 2,
-                                                 indexing="ij"), axis=-1).reshape(-1, 2)
-            for prev in centers[:i]:
-                sq = sq[np.max(np.abs(sq - prev), axis=1) > reach]
+        # the fine squares, finest first: +-1 m at a quarter of the fine step around the estimate (a posterior
+        # that data sharpen below the fine step), then +-posterior_fine_half around every basin; each skips
+        # what a square before it covers
+        squares = [(centers[0], 1.0, fine / 4)] + [(c, cfg.posterior_fine_half, fine) for c in centers]
+        fine_pts, fine_half, covered = [], [], []
+        for c, h, st in squares:
+            k = np.arange(-round(h / st), round(h / st) + 1)
+            sq = c + st * np.stack(np.meshgrid(k, k, indexing="ij"), axis=-1).reshape(-1, 2)
+            for c0, r0 in covered:
+                sq = sq[np.max(np.abs(sq - c0), axis=1) > r0]
+            covered.append((c, h + st / 2))
             fine_pts.append(sq)
-        fine_pts = np.vstack(fine_pts)
+            fine_half.append(np.full(len(sq), st / 2))
+        fine_pts, fine_half = np.vstack(fine_pts), np.concatenate(fine_half)
         # the posterior grid over the refined cells, outside the finest squares
         m = max(1, int(round(g / step)))
         sub_half = g / (2 * m)
         offs = (np.arange(m) + 0.5) * (g / m) - g / 2
         sub = np.stack(np.meshgrid(offs, offs, indexing="ij"), axis=-1).reshape(-1, 2)
         mid = (self.grid[refine][:, None, :] + sub[None]).reshape(-1, 2)
-        for c in centers:
-            mid = mid[np.max(np.abs(mid - c), axis=1) > reach]
+        for c0, r0 in covered:
+            mid = mid[np.max(np.abs(mid - c0), axis=1) > r0]
         exact = np.vstack([fine_pts, mid])
         kept = fmap.feasible(exact) if len(exact) else np.zeros(0, dtype=bool)
         exact = exact[kept]
-        half_exact = np.concatenate([np.full(len(fine_pts), fine / 2), np.full(len(mid), sub_half)])[kept]
+        half_exact = np.concatenate([fine_half, np.full(len(mid), sub_half)])[kept]
         points = np.vstack([self.grid[~refine], exact])
         values = np.concatenate([scan[~refine], obj.values(exact)])
         half = np.concatenate([np.full(int((~refine).sum()), g / 2), half_exact])

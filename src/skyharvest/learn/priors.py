@@ -115,3 +115,21 @@ class CorrectedChannel:
 
     def sigma_db(self, los):
         return self.base.sigma_db(los)
+
+
+@dataclass(frozen=True)
+class TabulatedChannel:
+    """A learned channel read from its ``GainTable`` (fixed UAV altitude and node height, so the gain is a
+    function of the ground distance per class): a world drawn from the posterior costs a table look-up per
+    link instead of a network evaluation (16 draws per update: 1.9 s -> 0.6 s on the paper scenario)."""
+
+    base: object
+    table: object  # GainTable of ``base`` for the scenario's height difference, covering the map's diagonal
+
+    def mean_gain_db(self, distance, elevation, los):
+        d = np.asarray(distance, dtype=float)
+        ground = np.sqrt(np.maximum(d**2 - self.table.height**2, 0.0))
+        return self.table(ground, los)
+
+    def sigma_db(self, los):
+        return self.base.sigma_db(los)
