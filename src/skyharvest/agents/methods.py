@@ -215,10 +215,9 @@ class _ModelAided:
         return on_step
 
     def _learn(self) -> None:
-        self.learner.update(self.log)
-        self.learned_world = self._expected_world()
+        self.learned_world = self._expected_world(self.learner.update(self.log))
 
-    def _expected_world(self):
+    def _expected_world(self, most_likely=None):
         """The world both methods train or plan in: the most likely world with its step data averaged over it
         and ``model.plan_samples`` posterior draws (0: the most likely world alone). Seeded by the update count,
         so resuming repeats it. A DQN trained in the most likely world bets on one estimate of a poorly seen
@@ -226,7 +225,7 @@ class _ModelAided:
         if self.learner.channel is None:
             return None
         rng = np.random.default_rng([self.ctx.seed, 4, self.learner.updates])  # a pure function of the update
-        return self.learner.expected_world(rng, self.ctx.cfg.model.plan_samples)
+        return self.learner.expected_world(rng, self.ctx.cfg.model.plan_samples, most_likely)
 
     def _plan_exploration(self) -> None:
         """After learning: the next real flight is a posterior sample's optimum while the world is uncertain."""

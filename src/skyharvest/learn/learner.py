@@ -103,6 +103,7 @@ class WorldLearner:
         self.labelled: list[int] = []  # unknown nodes the channel was last fitted on (joint learning)
         self.info: dict = {}
         self._grid_los = None  # the scan grid's LoS to measured points, kept across updates (a cache)
+        self._table, self._table_for = None, None  # the tabulated channel of the fit it was made from (a cache)
 
     @property
     def estimates(self) -> np.ndarray | None:
@@ -212,7 +213,7 @@ class WorldLearner:
 
         from .priors import TabulatedChannel
 
-        if getattr(self, "_table_for", None) is not self.channel:
+        if self._table_for is not self.channel:
             sc = self.scenario
             lx, ly = sc.city.size
             table = self.channel.table(sc.uav.altitude - sc.node_height, math.hypot(lx, ly) + 1.0,
@@ -220,7 +221,7 @@ class WorldLearner:
             self._table, self._table_for = TabulatedChannel(self.channel, table), self.channel
         return self._table
 
-    def expected_world(self, rng: np.random.Generator, samples: int):
+    def expected_world(self, rng: np.random.Generator, samples: int, world=None):
         """The most likely world with its step data averaged over it and ``samples`` posterior draws.
 
         A trajectory's expected data is a sum of step data, so the DP optimum of this world maximises the
@@ -228,7 +229,7 @@ class WorldLearner:
         seen node, whose most likely position can jump from one flight to the next. Only ``step_data``
         is averaged (all the DP reads); the rest is the most likely world's.
         """
-        world = self.world()
+        world = self.world() if world is None else world  # ``world``: the most likely one, if already built
         if world is None:
             raise LearningError("no learned world yet: update the learner first")
         if samples <= 0:

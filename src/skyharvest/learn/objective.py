@@ -183,13 +183,11 @@ class NodeObjective:
         residuals there are correlated along the flight (>= 1; 1 for ``radius_m`` 0)."""
         if radius_m <= 0:
             return 1.0
+        from .residual import neighbour_sums, overcount_of
+
         los, r = self._fit_residuals(cand)
         z = r * np.sqrt(np.where(los, self.weight[1], self.weight[0]))
-        p = self.points_xy
-        near = np.hypot(p[:, None, 0] - p[None, :, 0], p[:, None, 1] - p[None, :, 1]) <= radius_m
-        np.fill_diagonal(near, False)
-        squares = float(z @ z)
-        return max(1.0, 1.0 + float(z @ (near @ z)) / squares) if squares > 0 else 1.0
+        return overcount_of(*neighbour_sums(z, self.points_xy, radius_m))
 
 
 @njit(cache=True, inline="always")

@@ -65,12 +65,18 @@ def residual_correlation(training_set, channel, radius_m: float) -> float:
     n = np.asarray(training_set.count, float)
     sigma = np.where(los, channel.sigma_los, channel.sigma_nlos)
     z = (np.asarray(training_set.mean, float) - pred) * np.sqrt(n) / sigma
-    cross = squares = 0.0
-    for k in np.unique(node):
-        m = np.flatnonzero((node == k) & (n > 0))
-        p, zk = np.asarray(point, float)[m], z[m]
-        near = np.hypot(p[:, None, 0] - p[None, :, 0], p[:, None, 1] - p[None, :, 1]) <= radius_m
-        np.fill_diagonal(near, False)
-        cross += float(zk @ (near @ zk))
-        squares += float(zk @ zk)
+    sums = [neighbour_sums(z[m], np.asarray(point, float)[m], radius_m)
+            for m in (np.flatnonzero((node == k) & (n > 0)) for k in np.unique(node))]
+    return overcount_of(sum(c for c, _ in sums), sum(q for _, q in sums))
+
+
+def neighbour_sums(z: np.ndarray, points: np.ndarray, radius_m: float) -> tuple[float, float]:
+    """(sum_{i != j, |p_i - p_j| <= radius_m} z_i z_j, sum_i z_i^2) for one node's standardized residuals."""
+    near = np.hypot(points[:, None, 0] - points[None, :, 0], points[:, None, 1] - points[None, :, 1]) <= radius_m
+    np.fill_diagonal(near, False)
+    return float(z @ (near @ z)), float(z @ z)
+
+
+def overcount_of(cross: float, squares: float) -> float:
+    """1 + cross / squares, floored at 1 (1 without residuals)."""
     return max(1.0, 1.0 + cross / squares) if squares > 0 else 1.0
