@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 
-from skyharvest.channel import (PathLoss, Radio, SegmentedChannel, expected_rate, link_geometry, rate,
+from skyharvest.channel import (PathLoss, Radio, SegmentedChannel, expected_rate, expected_rate_reference,
+                                link_geometry, rate,
                                 rate_from_snr_db)
 
 CH = SegmentedChannel(PathLoss(2.27, -30.0, np.sqrt(2)), PathLoss(3.64, -35.0, np.sqrt(5)))
@@ -49,3 +50,19 @@ def test_quadrature_order_converged():
     mu = np.linspace(-140, -40, 50)
     assert np.allclose(expected_rate(mu, 2.2, RADIO, order=20), expected_rate(mu, 2.2, RADIO, order=80),
                        rtol=1e-9, atol=1e-12)
+
+
+@pytest.mark.parametrize("order", [1, 5, 8, 13, 32, 129])
+def test_kernel_quadrature_matches_numpy_reference(order):
+    # the parallel kernel mirrors the numpy form's operations and its pairwise sum (< 8, unrolled 8-way with
+    # a remainder, and the > 128 fallback); broadcast shapes, a zero spread and a scalar are kept
+    rng = np.random.default_rng(order)
+    mu = rng.uniform(-170.0, -30.0, (23, 7))
+    sd = rng.uniform(0.0, 9.0, (1, 7))
+    sd[0, 3] = 0.0
+    got, ref = expected_rate(mu, sd, RADIO, order), expected_rate_reference(mu, sd, RADIO, order)
+    assert got.shape == ref.shape == (23, 7)
+    np.testing.assert_allclose(got, ref, rtol=1e-14, atol=0.0)
+    assert np.isscalar(expected_rate(-80.0, 3.0, RADIO)) or np.ndim(expected_rate(-80.0, 3.0, RADIO)) == 0
+    assert float(expected_rate(-80.0, 3.0, RADIO)) == pytest.approx(float(expected_rate_reference(-80.0, 3.0, RADIO)),
+                                                                  rel=1e-14)

@@ -85,3 +85,18 @@ def test_with_nodes_changes_only_nodes(paper_world):
     w2 = paper_world.with_nodes(moved)
     assert np.array_equal(w2.los[:, [0, 1, 3, 4, 5]], paper_world.los[:, [0, 1, 3, 4, 5]])
     assert not np.allclose(w2.step_data, paper_world.step_data)
+
+
+def test_step_points_cached_per_lattice_and_samples():
+    # the cache is keyed by every lattice parameter and S: a key without S (or without the step) would hand
+    # one lattice's points to another; the shared arrays are read-only so no world can corrupt its peers
+    from skyharvest.world import _step_points
+
+    a = _step_points(Lattice((30.0, 20.0), (130.0, 70.0), 25.0, (140.0, 75.0)), 3)
+    b = _step_points(Lattice((30.0, 20.0), (130.0, 70.0), 25.0, (140.0, 75.0)), 3)
+    c = _step_points(Lattice((30.0, 20.0), (130.0, 70.0), 25.0, (140.0, 75.0)), 5)
+    d = _step_points(Lattice((30.0, 20.0), (130.0, 70.0), 12.5, (140.0, 75.0)), 3)
+    assert all(x is y for x, y in zip(a, b))
+    assert a[0].shape == (6 * 3, 5, 3) and c[0].shape == (6 * 3, 5, 5) and d[0].shape == (11 * 6, 5, 3)
+    assert np.allclose(np.diff(np.unique(c[1][:, 0])), 5.0)  # 25 m / S
+    assert not any(x.flags.writeable for x in a)

@@ -7,10 +7,13 @@ share this interface, so a world does not know which it holds.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import Protocol
 
 import numpy as np
+from numba import njit, prange
 
 LN10_OVER_10 = np.log(10.0) / 10.0
 LN2 = np.log(2.0)
@@ -88,9 +91,72 @@ def rate(gain_db, radio: Radio):
     return rate_from_snr_db(radio.snr_db(gain_db))
 
 
-def expected_rate(mean_gain_db, sigma_db, radio: Radio, order: int = GAUSS_HERMITE_ORDER):
-    """E over eta ~ N(0, sigma^2) of log2(1 + SNR(g + eta)) by Gauss-Hermite quadrature."""
+def expected_rate_reference(mean_gain_db, sigma_db, radio: Radio, order: int = GAUSS_HERMITE_ORDER):
+    """E over eta ~ N(0, sigma^2) of log2(1 + SNR(g + eta)) by Gauss-Hermite quadrature (numpy; the oracle
+    of ``expected_rate``)."""
     x, w = np.polynomial.hermite.hermgauss(order)
     mu = np.asarray(mean_gain_db, dtype=float)[..., None]
     sd = np.asarray(sigma_db, dtype=float)[..., None]
     return (rate(mu + np.sqrt(2.0) * sd * x, radio) * w).sum(axis=-1) / np.sqrt(np.pi)
+
+
+@lru_cache(maxsize=8)
+def _hermgauss(order: int) -> tuple[np.ndarray, np.ndarray]:
+    return np.polynomial.hermite.hermgauss(order)
+
+
+def expected_rate(mean_gain_db, sigma_db, radio: Radio, order: int = GAUSS_HERMITE_ORDER):
+    """E over eta ~ N(0, sigma^2) of log2(1 + SNR(g + eta)) by Gauss-Hermite quadrature.
+
+    The same operations as ``expected_rate_reference`` in the same order (numpy's pairwise sum included),
+    in one parallel pass without (..., order) temporaries: every posterior draw of a learned world
+    tabulates it over all links.
+    """
+    mu, sd = np.broadcast_arrays(np.asarray(mean_gain_db, dtype=float), np.asarray(sigma_db, dtype=float))
+    if order > 128:  # numpy's pairwise sum recurses above 128 terms; not worth mirroring
+        return expected_rate_reference(mean_gain_db, sigma_db, radio, order)
+    x, w = _hermgauss(int(order))
+    out = np.empty(mu.shape)
+    _expected_rate_kernel(np.ascontiguousarray(mu).ravel(), np.ascontiguousarray(sd).ravel(), x, w,
+                          float(radio.tx_power_dbm), float(radio.noise_dbm), out.reshape(-1))
+    return out if out.ndim else out[()]
+
+
+@njit(cache=True, inline="always")
+def _logaddexp0(y):
+    """numpy's logaddexp(0, y), branch for branch."""
+    if y == 0.0:
+        return math.log(2.0)
+    if y > 0.0:
+        return y + math.log1p(math.exp(-y))
+    if y < 0.0:
+        return math.log1p(math.exp(y))
+    return y + 0.0  # nan
+
+
+@njit(cache=True, parallel=True)
+def _expected_rate_kernel(mu, sd, x, w, tx, noise, out):
+    m = x.size
+    s2, sp = math.sqrt(2.0), math.sqrt(math.pi)
+    for i in prange(mu.size):
+        a = s2 * sd[i]
+        terms = np.empty(m)
+        for q in range(m):
+            snr = tx + (mu[i] + a * x[q]) - noise
+            terms[q] = _logaddexp0(snr * LN10_OVER_10) / LN2 * w[q]
+        if m < 8:  # numpy's pairwise_sum below its 8-way unroll
+            s = 0.0
+            for q in range(m):
+                s += terms[q]
+        else:
+            r = terms[:8].copy()
+            q = 8
+            while q < m - (m % 8):
+                for k in range(8):
+                    r[k] += terms[q + k]
+                q += 8
+            s = ((r[0] + r[1]) + (r[2] + r[3])) + ((r[4] + r[5]) + (r[6] + r[7]))
+            while q < m:
+                s += terms[q]
+                q += 1
+        out[i] = s / sp

@@ -97,6 +97,30 @@ class Lattice:
         return np.abs(self.ij - self.ij[self.end_index]).sum(axis=1)
 
 
+def _step_points(lat: Lattice, S: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The unique sample points of every step (U, 2), each step's S of them as indices (P, 5, S), and which
+    steps stay on the lattice (P, 5); cached, read-only: every world drawn on one lattice shares them."""
+    key = (tuple(lat.start), tuple(lat.end), float(lat.step), tuple(lat.size), int(S))
+    hit = _STEP_POINTS.get(key)
+    if hit is None:
+        valid = lat.neighbor >= 0  # (P, 5)
+        # Sample points on a (P, 5, S) grid of lattice offsets, in units of step/S, so shared points match:
+        # sample s of a step sits at v + (s/S) a.
+        sub = lat.ij[:, None, None, :] * S + ACTIONS[None, :, None, :] * np.arange(1, S + 1)[None, None, :, None]
+        sub = np.where(valid[..., None, None], sub, lat.ij[:, None, None, :] * S)
+        keys, point_index = np.unique(sub.reshape(-1, 2), axis=0, return_inverse=True)
+        hit = (point_index.reshape(valid.shape + (S,)), np.asarray(lat.start) + keys * (lat.step / S), valid)
+        for a in hit:
+            a.setflags(write=False)
+        if len(_STEP_POINTS) >= 16:
+            _STEP_POINTS.pop(next(iter(_STEP_POINTS)))
+        _STEP_POINTS[key] = hit
+    return hit
+
+
+_STEP_POINTS: dict = {}
+
+
 class World:
     """Everything the environment and the planner need, for one set of node positions and one channel."""
 
@@ -170,17 +194,7 @@ class World:
         return np.column_stack([self.nodes_xy, np.full(self.n_nodes, self.node_height)])
 
     def _tabulate(self) -> None:
-        lat, S = self.lattice, self.samples_per_step
-        frac = np.arange(1, S + 1) / S  # sample s of a step sits at v + (s/S) a
-        valid = lat.neighbor >= 0  # (P, 5)
-        # Sample points on a (P, 5, S) grid of lattice offsets, in units of step/S, so shared points match.
-        sub = lat.ij[:, None, None, :] * S + ACTIONS[None, :, None, :] * np.arange(1, S + 1)[None, None, :, None]
-        sub = np.where(valid[..., None, None], sub, lat.ij[:, None, None, :] * S)
-        keys, point_index = np.unique(sub.reshape(-1, 2), axis=0, return_inverse=True)
-        self.point_index = point_index.reshape(valid.shape + (S,))  # (P, 5, S) -> unique point
-        self.points_xy = np.asarray(lat.start) + keys * (lat.step / S)  # (U, 2)
-        self.valid = valid
-        del frac
+        self.point_index, self.points_xy, self.valid = _step_points(self.lattice, self.samples_per_step)
         uav = np.column_stack([self.points_xy, np.full(len(self.points_xy), self.altitude)])
         nodes = self.nodes_xyz
         self.los = self.los_index.los_matrix(uav, nodes)  # (U, K)
@@ -195,7 +209,7 @@ class World:
         self.expected_rate = expected_rate(self.mean_gain_db, self.sigma_db, self.radio)  # (U, K)
         per_point = self.expected_rate.mean(axis=1)  # (1/K) sum_k
         step = per_point[self.point_index].mean(axis=2)  # (1/S) sum_s
-        self.step_data = np.where(valid, step, 0.0)  # E[C] per (p, a); 0 off the lattice
+        self.step_data = np.where(self.valid, step, 0.0)  # E[C] per (p, a); 0 off the lattice
 
     # ---- one real step -------------------------------------------------------------------------
     def sample_step(self, p: int, a: int, rng: np.random.Generator):
