@@ -43,6 +43,13 @@ mutate: setup
 	env -u PYTHONPATH nice -n 10 $(BIN)/mutmut run --max-children 2 $(MUTANTS)
 	$(BIN)/mutmut export-cicd-stats 2>/dev/null || true
 
+# Planted one-line bugs (tools/planted_bugs.py), each alone in a scratch copy: the tests must catch every one
+# (~5 min); verdicts in benchmarks/results/planted_bugs.json. PLANTED_ARGS="--only penalty" picks bugs by name.
+PLANTED_ARGS ?=
+.PHONY: planted-bugs
+planted-bugs: setup
+	$(BIN)/python tools/planted_bugs.py $(PLANTED_ARGS)
+
 bench: setup          # core model: world, DP, env, LoS, scaling (~2 min)
 	$(BIN)/python benchmarks/run_all.py
 

@@ -18,18 +18,20 @@ markdown table and writes ``benchmarks/results/campaign.json`` atomically; nothi
 from __future__ import annotations
 
 import argparse
-import json
 import os
-import platform
+import sys
 import tempfile
 import time
-from datetime import datetime, timezone
 from pathlib import Path
 
 import numpy as np
 
 HERE = Path(__file__).resolve().parent
-RESULTS = HERE / "results"
+if str(HERE) not in sys.path:
+    sys.path.insert(0, str(HERE))
+import harness  # noqa: E402 (the benchmarks' shared harness, beside this file)
+
+RESULTS = harness.RESULTS
 TARGETS = {"median_error_m": 3.0, "worst_error_m": 10.0}
 
 
@@ -60,9 +62,8 @@ def main() -> None:
     ap.add_argument("--flights", type=int, default=5)
     args = ap.parse_args()
 
-    from skyharvest._io import atomic_write
     from skyharvest.learn.campaign import read_campaign, write_campaign
-    from skyharvest.learn.learned_world import run_pipeline
+    from skyharvest.learn.pipeline import run_pipeline
     from skyharvest.scenario import load_scenario
 
     scenario = load_scenario("paper")
@@ -96,16 +97,9 @@ def main() -> None:
         errs = np.concatenate([r["errors_m"] for r in rs])
         summary[key] = {"estimates": len(errs), "median_error_m": float(np.median(errs)),
                         "worst_error_m": float(errs.max()), "beyond_10_m": int((errs > 10).sum())}
-    out = {"created": datetime.now(timezone.utc).isoformat(timespec="seconds"), "machine": platform.node(),
-           "cpus": os.cpu_count(), "seeds": args.seeds, "flights": args.flights, "targets": TARGETS,
-           "import_equals_flying": all(same_as_flying), "summary": summary, "runs": rows}
-    RESULTS.mkdir(exist_ok=True)
-
-    def write(p: Path) -> None:
-        p.write_text(json.dumps(out, indent=1) + "\n")
-        os.chmod(p, 0o644)
-
-    atomic_write(RESULTS / "campaign.json", write, overwrite=True)
+    out = {**harness.header("campaign"), "cpus": os.cpu_count(), "seeds": args.seeds, "flights": args.flights,
+           "targets": TARGETS, "import_equals_flying": all(same_as_flying), "summary": summary, "runs": rows}
+    harness.write_json(RESULTS / "campaign.json", out, overwrite=True)
     print("\n| campaign | estimates | median error (m) | worst error (m) | > 10 m |\n|---|---:|---:|---:|---:|")
     for key, v in summary.items():
         print(f"| {key} | {v['estimates']} | {v['median_error_m']:.2f} | {v['worst_error_m']:.2f} | "

@@ -47,17 +47,19 @@ from __future__ import annotations
 import argparse
 import multiprocessing as mp
 import os
-import platform
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
-from datetime import datetime, timezone
 from pathlib import Path
 
 import numpy as np
 
 HERE = Path(__file__).resolve().parent
-DEFAULT_OUT = HERE / "results" / "dqn_sb3.json"
+if str(HERE) not in sys.path:
+    sys.path.insert(0, str(HERE))
+import harness  # noqa: E402 (the benchmarks' shared harness, beside this file)
+
+DEFAULT_OUT = harness.RESULTS / "dqn_sb3.json"
 
 ENCODING = "onehot-battery"
 NOMINAL_EPISODE_STEPS = 26  # SB3's measured mean episode length on the paper scenario (episodes last 20..40)
@@ -72,13 +74,6 @@ def _torch_one_thread():
 
     torch.set_num_threads(1)
     return torch
-
-
-def write_json_atomic(path: Path, obj) -> None:
-    from skyharvest._io import atomic_write_json
-
-    atomic_write_json(path, obj, overwrite=True)
-    os.chmod(path, 0o644)  # the temporary file was private
 
 
 def make_encoded_env_class():
@@ -190,7 +185,7 @@ def _fill_ours(buf, env, encoder, n: int, seed: int) -> None:
 def bench_throughput(world, penalty: float, settings: dict, n_grad: int, e2e_steps: int, repeats: int) -> dict:
     torch = _torch_one_thread()
     from skyharvest.agents.buffers import ReplayBuffer, sample_union
-    from skyharvest.agents.config import DQNConfig, TrainConfig
+    from skyharvest.settings import DQNConfig, TrainConfig
     from skyharvest.agents.dqn import DQNAgent
     from skyharvest.agents.features import ObsEncoder
     from skyharvest.agents.train import RunContext, StandardDQN
@@ -213,7 +208,7 @@ def bench_throughput(world, penalty: float, settings: dict, n_grad: int, e2e_ste
     _fill_ours(raw_buf, env, lambda o: np.asarray(o, np.float32), FILL, seed=0)
     batches = [sample_union([buf], cfg.batch_size, agent.rng) for _ in range(500)]
     try:
-        from skyharvest.agents.simulate import update_from
+        from skyharvest.agents.dqn_method import update_from
     except ImportError:
         update_from = None
 
@@ -329,7 +324,7 @@ def bench_throughput(world, penalty: float, settings: dict, n_grad: int, e2e_ste
 # ---------------------------------------------------------------------------------------------------
 def run_ours(seed: int, episodes: int) -> dict:
     _torch_one_thread()
-    from skyharvest.agents.config import DQNConfig, TrainConfig
+    from skyharvest.settings import DQNConfig, TrainConfig
     from skyharvest.agents.train import train
     from skyharvest.scenario import load_scenario
 
@@ -346,7 +341,7 @@ def run_sb3(seed: int, episodes: int, settings: dict) -> dict:
     _torch_one_thread()
     from stable_baselines3.common.callbacks import BaseCallback
 
-    from skyharvest.agents.config import DQNConfig, TrainConfig
+    from skyharvest.settings import DQNConfig, TrainConfig
     from skyharvest.agents.evaluate import evaluate_actions, greedy_rollout, real_episodes_to
     from skyharvest.agents.features import ObsEncoder
     from skyharvest.agents.train import RunContext
@@ -501,9 +496,10 @@ def main(argv=None) -> int:
     import gymnasium
     import stable_baselines3
 
-    import skyharvest.agents.simulate  # noqa: F401  (every module the benchmark runs, loaded before hashing)
+    import skyharvest.agents.algorithm1  # noqa: F401  (every module the benchmark runs, loaded before hashing)
+    import skyharvest.agents.dqn_method  # noqa: F401
     import skyharvest.agents.train  # noqa: F401
-    from skyharvest.agents.config import DQNConfig, TrainConfig
+    from skyharvest.settings import DQNConfig, TrainConfig
     from skyharvest.scenario import load_scenario
 
     t_all = time.perf_counter()
@@ -512,11 +508,11 @@ def main(argv=None) -> int:
     ours_cfg = TrainConfig(dqn=DQNConfig(updates_per_step=4))
     settings = sb3_settings(args.episodes, world.battery_half, ours_cfg.dqn.kappa)
     result = {
-        "benchmark": "bench_dqn_sb3", "scenario": "paper",
-        "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
-        "machine": {"python": sys.version.split()[0], "platform": platform.platform(), "cpus": os.cpu_count(),
-                    "loadavg_at_start": list(os.getloadavg()), "torch": torch.__version__,
-                    "stable_baselines3": stable_baselines3.__version__, "gymnasium": gymnasium.__version__},
+        **harness.header("bench_dqn_sb3", argv, machine_extra={
+            "python": sys.version.split()[0], "loadavg_at_start": list(os.getloadavg()), "torch": torch.__version__,
+            "stable_baselines3": stable_baselines3.__version__, "gymnasium": gymnasium.__version__},
+            versions_extra={"stable_baselines3": stable_baselines3.__version__, "gymnasium": gymnasium.__version__}),
+        "scenario": "paper",
         "observation_encoding": ENCODING,
         "ours_config": ours_cfg.to_dict(),
         "sb3_settings": settings,
@@ -565,7 +561,7 @@ def main(argv=None) -> int:
     result["markdown"] = markdown(result)
     print()
     print(result["markdown"])
-    write_json_atomic(args.out, result)
+    harness.write_json(args.out, result, overwrite=True)
     print(f"\nwrote {args.out} ({result['total_seconds']:.0f} s in all)")
     return 0
 

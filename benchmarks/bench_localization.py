@@ -29,27 +29,18 @@ import os
 import platform
 import sys
 import time
-from datetime import datetime, timezone
 from pathlib import Path
 
 import numpy as np
 
 HERE = Path(__file__).resolve().parent
-RESULTS = HERE / "results"
+if str(HERE) not in sys.path:
+    sys.path.insert(0, str(HERE))
+import harness  # noqa: E402 (the benchmarks' shared harness, beside this file)
+
+RESULTS = harness.RESULTS
 TARGETS = {"median_error_m": 3.0, "worst_error_m": 10.0, "rmse_los_db": 0.5, "rmse_nlos_db": 1.0,
            "seconds_per_seed": 10.0}
-
-
-def _write_json(path: Path, obj) -> None:
-    import json
-
-    from skyharvest._io import atomic_write
-
-    def write(tmp: Path) -> None:
-        tmp.write_text(json.dumps(obj, indent=1) + "\n")
-        os.chmod(tmp, 0o644)  # mkstemp makes it private
-
-    atomic_write(path, write, overwrite=True)
 
 
 def _row(res) -> dict:
@@ -77,7 +68,7 @@ def _summary(rows: list[dict]) -> dict:
 
 
 def run_main(sc, world, seeds, flights):
-    from skyharvest.learn.learned_world import run_pipeline
+    from skyharvest.learn.pipeline import run_pipeline
 
     rows, logs = [], []
     for s in seeds:
@@ -94,7 +85,8 @@ def run_main(sc, world, seeds, flights):
 def run_anchors_only(sc, world, seeds, logs):
     """The paper's recipe (channel from the anchors only, eq. 18 exactly) on the main run's logs."""
     from skyharvest.learn.joint import JointConfig
-    from skyharvest.learn.learned_world import LearningConfig, run_pipeline
+    from skyharvest.learn.pipeline import run_pipeline
+    from skyharvest.learn.learner import LearningConfig
 
     cfg = LearningConfig(joint=JointConfig(joint=False))
     return [_row(run_pipeline(sc, 0, s, log=log, config=cfg, true_world=world)) for s, log in zip(seeds, logs)]
@@ -140,7 +132,7 @@ def targets_table(s: dict) -> tuple[str, dict]:
 
 
 def run_sweep(sc, world, seeds, counts, main_flights, main_rows):
-    from skyharvest.learn.learned_world import run_pipeline
+    from skyharvest.learn.pipeline import run_pipeline
 
     out = {}
     for n in counts:
@@ -215,7 +207,7 @@ def sweep_figure(sweep: dict, path: Path) -> None:
 
 def run_ablation(sc, world, seeds, logs):
     from skyharvest.learn.channel_net import ChannelNetConfig
-    from skyharvest.learn.learned_world import channel_rmse, learn_channel
+    from skyharvest.learn.pipeline import channel_rmse, learn_channel
     from skyharvest.learn.localize import LocalizeConfig, localize_nodes
     from skyharvest.learn.log import MeasurementLog
 
@@ -378,10 +370,9 @@ def main(argv=None) -> int:
     print(md)
     print(f"\n(total benchmark time {total:.1f} s)")
     result = {
-        "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
-        "machine": {"cpus": os.cpu_count(), "numba_threads": numba.get_num_threads(), "platform": platform.platform(),
-                    "python": platform.python_version(), "numpy": np.__version__, "torch": torch.__version__,
-                    "load_average": list(os.getloadavg()) if hasattr(os, "getloadavg") else None},
+        **harness.header("localization", argv, machine_extra={
+            "numba_threads": numba.get_num_threads(), "python": platform.python_version(), "numpy": np.__version__,
+            "torch": torch.__version__}),
         "scenario": args.scenario, "seeds": seeds, "flights": args.flights,
         "config": {"channel": dataclasses.asdict(ChannelNetConfig()), "localize": dataclasses.asdict(LocalizeConfig())},
         "targets": TARGETS, "summary": summary, "ok": ok, "per_seed": rows,
@@ -391,7 +382,7 @@ def main(argv=None) -> int:
         "timing": "wall clock (time.perf_counter); seconds = channel learning + localization, flying and "
                   "evaluation excluded",
     }
-    _write_json(args.out, result)
+    harness.write_json(args.out, result, overwrite=True)
     print(f"wrote {args.out} and {args.plot}")
     return 0
 

@@ -14,7 +14,9 @@
    buffer filled by 100 real episodes of the untrained agent's exploration, one torch thread, best of 3;
    wall and process CPU time (the machine is shared: CPU time is the less load-dependent number).
 3. Solo run: one 300-real-episode map-dqn run (seed 0) in a fresh subprocess: wall and CPU seconds and
-   peak resident memory (``resource.getrusage(RUSAGE_SELF).ru_maxrss``). Targets: <= 3 min, <= 2 GB.
+   peak resident memory (``peak_rss_mb``: the child's own ``VmHWM``; ``process``: the harness's wall time,
+   CPU time and ``os.wait4`` peak RSS of the whole process, interpreter start-up included). Targets:
+   <= 3 min, <= 2 GB.
 4. Ablation: which parts make the map agent learn (global vs local map, which layers), each variant a
    sweep of ``--ablation-seeds`` seeds x ``--ablation-episodes`` real episodes into
    ``benchmarks/results/map_dqn_ablation/<variant>`` (resumable).
@@ -31,17 +33,18 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
-import subprocess
 import sys
 import time
-from datetime import datetime, timezone
 from pathlib import Path
 
 import numpy as np
 
 HERE = Path(__file__).resolve().parent
-RESULTS = HERE / "results"
+if str(HERE) not in sys.path:
+    sys.path.insert(0, str(HERE))
+import harness  # noqa: E402 (the benchmarks' shared harness, beside this file)
+
+RESULTS = harness.RESULTS
 METHODS = ("map-dqn", "dqn", "dqn-raw")
 TUNED_SEEDS = 3  # map-dqn's departures were chosen on seeds 0..2 of the paper scenario (README)
 
@@ -59,13 +62,6 @@ ABLATION = {
 
 # [map_dqn] keys added while tuning, with the behaviour the code had before them.
 ADDED_LATER = {"deployed": "online"}
-
-
-def _machine() -> dict:
-    import skyharvest
-
-    return {"cpus": os.cpu_count(), "platform": platform.platform(), "python": sys.version.split()[0],
-            "skyharvest": skyharvest.__version__, "load_average": list(os.getloadavg())}
 
 
 def summarise_runs(runs: list[dict]) -> dict:
@@ -117,14 +113,14 @@ def figure(dirs: list[Path], path: Path) -> None:
 
     runs = [r for d in dirs for r in load_runs(d) if r["method"] in METHODS and r["scenario_arg"] == "paper"]
     fig = figure_curves(curves_frame(runs), "paper")
-    tmp = path.with_name(path.stem + ".tmp" + path.suffix)
-    fig.savefig(tmp, dpi=110)
-    os.replace(tmp, path)
+    harness.write_file(path, lambda tmp: fig.savefig(tmp, dpi=110, format=path.suffix.lstrip(".") or "png"),
+                       overwrite=True)
 
 
 def _filled_method(name: str, episodes: int = 100):
-    from skyharvest.agents.config import TrainConfig
-    from skyharvest.agents.methods import RunContext, make_method
+    from skyharvest.settings import TrainConfig
+    from skyharvest.agents.context import RunContext
+    from skyharvest.agents.registry import make_method
     from skyharvest.scenario import load_scenario
 
     ctx = RunContext(load_scenario("paper"), 0, TrainConfig())
@@ -139,7 +135,7 @@ def _filled_method(name: str, episodes: int = 100):
 def speed(steps: int = 300, repeats: int = 3) -> dict:
     import torch
 
-    from skyharvest.agents.simulate import update_from
+    from skyharvest.agents.dqn_method import update_from
 
     torch.set_num_threads(1)
     out = {}
@@ -160,6 +156,8 @@ def speed(steps: int = 300, repeats: int = 3) -> dict:
     return out
 
 
+# The peak memory is this process's own high-water mark (VmHWM): ru_maxrss would also count the image the
+# interpreter replaced at exec (the benchmark process that spawned it), see harness.run_fresh.
 SOLO = """
 import json, resource, sys, time, torch
 from skyharvest.agents.train import train
@@ -167,21 +165,25 @@ from skyharvest.scenario import load_scenario
 torch.set_num_threads(1)
 w, c = time.perf_counter(), time.process_time()
 res = train(load_scenario("paper"), "map-dqn", 0, int(sys.argv[1]))
+try:
+    hwm = [ln for ln in open("/proc/self/status") if ln.startswith("VmHWM:")]
+    peak = int(hwm[0].split()[1]) / 1024
+except (OSError, IndexError):
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 print(json.dumps({"wall_seconds": time.perf_counter() - w, "cpu_seconds": time.process_time() - c,
-                  "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+                  "peak_rss_mb": peak,
                   "real_episodes_to_95": res.real_episodes_to_95, "final_score": res.curve[-1]["score"]}))
 """
 
 
 def solo(episodes: int = 300) -> dict:
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    done = subprocess.run([sys.executable, "-c", SOLO, str(episodes)], capture_output=True, text=True, env=env,
-                          check=True)
-    return {"real_episodes": episodes, **json.loads(done.stdout.strip().splitlines()[-1])}
+    run = harness.run_python(SOLO, str(episodes), env=env, check=True)
+    return {"real_episodes": episodes, **run.json(), "process": run.record()}
 
 
 def ablation(seeds: int, episodes: int, jobs: int, root: Path, variants: list[str] | None = None) -> dict:
-    from skyharvest.agents.config import TrainConfig
+    from skyharvest.settings import TrainConfig
     from skyharvest.experiments.report import load_runs
     from skyharvest.experiments.sweep import sweep
 
@@ -199,7 +201,7 @@ def ablation(seeds: int, episodes: int, jobs: int, root: Path, variants: list[st
 
 def tuning_log(dirs: list[Path]) -> list[dict]:
     """What each tuning sweep changed from today's defaults, and how it did."""
-    from skyharvest.agents.config import TrainConfig
+    from skyharvest.settings import TrainConfig
     from skyharvest.experiments.report import load_runs
 
     default = TrainConfig().to_dict()["map_dqn"]
@@ -288,15 +290,15 @@ def main(argv=None) -> int:
     ap.add_argument("--reuse", type=Path, help="an earlier results file: skipped parts are taken from it")
     args = ap.parse_args(argv)
 
-    from skyharvest._io import atomic_write_json
-
     skip = {s.strip() for s in args.skip.split(",") if s.strip()}
     unknown = [v for v in args.variants.split(",") if v and v not in ABLATION]
     if unknown:
         ap.error(f"--variants: unknown variant {unknown[0]!r} (choose from {', '.join(ABLATION)})")
     t0 = time.perf_counter()
-    res: dict = {"benchmark": "map_dqn", "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
-                 "machine": _machine()}
+    import skyharvest
+
+    res: dict = harness.header("map_dqn", argv, machine_extra={"python": sys.version.split()[0],
+                                                                "skyharvest": skyharvest.__version__})
     if args.reuse:
         old = json.loads(args.reuse.read_text())
         parts = {"speed": "speed", "solo": "solo", "efficiency": "sample_efficiency", "ablation": "ablation"}
@@ -309,7 +311,7 @@ def main(argv=None) -> int:
         res["total_seconds"] = time.perf_counter() - t0
         res["complete"] = final
         res["markdown"] = tables(res)
-        atomic_write_json(args.json, res, overwrite=True)
+        harness.write_json(args.json, res, overwrite=True)
 
     if "speed" not in skip:
         res["speed"] = speed()

@@ -23,20 +23,20 @@ shared machine (the load average is recorded).
 from __future__ import annotations
 
 import argparse
-import json
 import os
-import platform
-import subprocess
 import sys
 import tempfile
 import time
-from datetime import datetime, timezone
 from pathlib import Path
 
 import numpy as np
 
 HERE = Path(__file__).resolve().parent
-RESULTS = HERE / "results"
+if str(HERE) not in sys.path:
+    sys.path.insert(0, str(HERE))
+import harness  # noqa: E402 (the benchmarks' shared harness, beside this file)
+
+RESULTS = harness.RESULTS
 
 _CHILD = """
 import json, sys, time
@@ -56,13 +56,12 @@ def timed_build(scenario: str, cache_dir: Path, home: Path | None = None) -> dic
     env.pop("SKYHARVEST_NO_CACHE", None)
     if home is not None:
         env["HOME"] = str(home)
-    t = time.perf_counter()
-    r = subprocess.run([sys.executable, "-c", _CHILD, scenario], capture_output=True, text=True, env=env)
-    wall = time.perf_counter() - t
+    r = harness.run_python(_CHILD, scenario, env=env)
     if r.returncode != 0:
         raise SystemExit(f"build failed: {r.stderr.strip().splitlines()[-1] if r.stderr.strip() else r.returncode}")
-    out = json.loads(r.stdout.strip().splitlines()[-1])
-    out["process_wall_s"] = wall
+    out = r.json()
+    out["process_wall_s"] = r.wall_s
+    out["process_peak_rss_mb"] = r.peak_rss_mb
     out["load_average"] = os.getloadavg()[0]
     return out
 
@@ -142,7 +141,6 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
 
     import skyharvest
-    from skyharvest._io import atomic_write_json
 
     rows = {}
     with tempfile.TemporaryDirectory() as tmp:
@@ -176,10 +174,9 @@ def main(argv=None) -> int:
                f"[IQR] | {nq[1]:+.1f} [{nq[0]:+.1f}, {nq[2]:+.1f}] dB | — |\n| mean gain - PathSolver, LoS: median, max "
                f"abs | {lq[1]:+.2f}, {check['los_diff_max_abs_db']:.2f} dB | — |")
     print(md)
-    atomic_write_json(args.out, {
-        "benchmark": "raytraced", "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
-        "machine": {"cpus": os.cpu_count(), "platform": platform.platform(), "python": sys.version.split()[0],
-                    "skyharvest": skyharvest.__version__},
+    harness.write_json(args.out, {
+        **harness.header("raytraced", argv, machine_extra={"python": sys.version.split()[0],
+                                                            "skyharvest": skyharvest.__version__}),
         "scenario": args.scenario, "builds": rows, "truth": truth, "validation": check, "markdown": md},
         overwrite=True)
     return 0

@@ -45,21 +45,20 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
-import platform
 import sys
 import time
-from datetime import datetime, timezone
 from pathlib import Path
 
 import numpy as np
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
-RESULTS = HERE / "results"
 if str(HERE) not in sys.path:
     sys.path.insert(0, str(HERE))
 import bench_summary  # noqa: E402 (the pure summaries, beside this file)
+import harness  # noqa: E402 (the benchmarks' shared harness, beside this file)
+
+RESULTS = harness.RESULTS
 
 TARGETS = {"dp_within": 3, "dp_rate": 0.95, "ma_within": 10, "ma_rate": 0.90, "loc_median_m": 3.0, "loc_p90_m": 15.0,
            "wall_minutes": 45.0, **bench_summary.TARGETS}
@@ -76,13 +75,21 @@ def _has_radius90() -> bool:
     return "radius90_m" in {f.name for f in dataclasses.fields(NodeEstimate)} or hasattr(NodeEstimate, "radius90_m")
 
 
+def _worker_harness():
+    """The harness in a pool worker (which may start without this folder on sys.path)."""
+    if str(HERE) not in sys.path:
+        sys.path.insert(0, str(HERE))
+    import harness as h
+
+    return h
+
+
 def _localize_one(scenario_path: str, seed: int, out: str) -> dict:
     """5 random flights, learning and localization of one (scenario, seed); cached as a JSON file."""
     import numba
     import torch
 
-    from skyharvest._io import atomic_write_json
-    from skyharvest.learn.learned_world import run_pipeline
+    from skyharvest.learn.pipeline import run_pipeline
     from skyharvest.scenario import load_scenario
 
     path = Path(out) / f"{Path(scenario_path).stem}__seed{seed}.json"
@@ -101,15 +108,12 @@ def _localize_one(scenario_path: str, seed: int, out: str) -> dict:
            "uncertainty_m": [e.uncertainty_m for e in r.estimates], "channel_rmse_db": r.report.channel_rmse_db,
            "cpu_seconds": time.process_time() - t, "nodes": [int(e.node) for e in r.estimates],
            "radius90_m": [None if v is None else float(v) for v in radius]}
-    atomic_write_json(path, row, overwrite=True)
+    _worker_harness().write_json(path, row, overwrite=True)
     return row
 
 
 def _quantiles(values) -> dict:
-    v = np.asarray([x for x in values if x is not None], dtype=float)
-    if not len(v):
-        return {}
-    return {"median": float(np.median(v)), "p90": float(np.quantile(v, 0.9)), "max": float(v.max()), "n": int(len(v))}
+    return harness.quantiles(values, ("median", "p90", "max", "n"))
 
 
 def _method_summary(runs: list[dict], within: int, tags: dict) -> dict:
@@ -210,7 +214,6 @@ def raytraced_variant(scenario_toml: str, samples: int | None = None) -> tuple[d
 
 def write_raytraced_variants(files: list[str], folder: Path, samples: int | None = None) -> list[dict]:
     """OUT/suite-raytraced/<stem>-rt.toml (and a copy of its city file) for each file; rewritten only if changed."""
-    from skyharvest._io import atomic_write_text
     from skyharvest.scenario import load_scenario
 
     folder.mkdir(parents=True, exist_ok=True)
@@ -223,12 +226,12 @@ def write_raytraced_variants(files: list[str], folder: Path, samples: int | None
             text = (src.parent / city_file).read_text()
             dst = folder / city_file
             if not dst.exists() or dst.read_text() != text:
-                atomic_write_text(dst, text, overwrite=True)
+                harness.write_text(dst, text, overwrite=True)
         header = f"# ray-traced variant of {src.name} (benchmarks/generalization.py --raytraced)\n"
         text = header + _toml(raw)
         path = folder / f"{src.stem}{RT_SUFFIX}.toml"
         if not path.exists() or path.read_text() != text:
-            atomic_write_text(path, text, overwrite=True)
+            harness.write_text(path, text, overwrite=True)
         load_scenario(str(path))  # refuse a bad variant before anything runs
         out.append({"stem": path.stem, "file": str(path), "base": src.stem, **meta})
     return out
@@ -297,7 +300,6 @@ def main(argv=None) -> int:
 
     from joblib import Parallel, delayed
 
-    from skyharvest._io import atomic_write_json
     from skyharvest.experiments.report import load_runs
     from skyharvest.experiments.suite import write_suite
     from skyharvest.experiments.sweep import prepare_sweep, run_one, sweep
@@ -367,8 +369,7 @@ def main(argv=None) -> int:
 
     runs = _load(args.out / "sweep")
     summary = {
-        "benchmark": "generalization", "date": datetime.now(timezone.utc).isoformat(timespec="seconds"),
-        "machine": {"cpus": os.cpu_count(), "python": sys.version.split()[0], "platform": platform.platform()},
+        **harness.header("generalization", argv, machine_extra={"python": sys.version.split()[0]}),
         "suite": {"n": args.n, "seed": args.suite_seed, "tags": {k: sum(k in v for v in tags.values())
                                                                 for k in sorted({t for v in tags.values() for t in v})}},
         "suite_seed": int(manifest["seed"]), "suite_dir": str(suite_dir),
@@ -429,7 +430,7 @@ def main(argv=None) -> int:
         md += (f"\nRay-traced variants of the first {len(variants)} scenario(s) of suite seed {summary['suite_seed']} "
                f"(world build, traced or from the cache: {builds}):\n\n" + bench_summary.markdown_table(rt_rows))
     summary["targets_markdown"] = md
-    atomic_write_json(args.results, summary, overwrite=True)
+    harness.write_json(args.results, summary, overwrite=True)
     _figure(summary, errors, args.figure)
 
     fmt = lambda v: "not reached" if v is None or not math.isfinite(v) else f"{v:g}"  # noqa: E731

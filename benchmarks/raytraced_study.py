@@ -22,7 +22,8 @@ Steps (each resumable; rerunning skips what is done):
    against the ray-traced gains (LoS / NLoS by the true class) and the localization errors: where the
    model-aided methods lose (the NLoS fit, the map);
 4. the figure: ray-traced vs segmented mean gain of one node over the map at the UAV altitude;
-5. OUT/study.json and OUT/study.md (atomically): per level and method, real episodes to 95 % (median,
+5. OUT/study.json (with ``--results FILE`` a copy there too, e.g. benchmarks/results/raytraced_study.json)
+   and OUT/study.md (atomically): per level and method, real episodes to 95 % (median,
    IQR, runs that reached it), score after 5 real episodes (median), final score (median / min), final
    localization error (median); the target: model-aided planning >= 0.95 of the optimum within 5 real
    episodes (median over seeds) on the ray-traced paper scenario.
@@ -36,16 +37,18 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import sys
 import time
-from datetime import datetime, timezone
 from importlib import resources
 from pathlib import Path
 
 import numpy as np
 
 HERE = Path(__file__).resolve().parent
+if str(HERE) not in sys.path:
+    sys.path.insert(0, str(HERE))
+import harness  # noqa: E402 (the benchmarks' shared harness, beside this file)
+
 METHODS = ("model-aided", "model-aided-dp", "map-dqn", "dqn")
 MAP_FREE = ("dqn",)  # reads no map: its runs are the same at every map-error level, so run once
 EPISODES = "model-aided=20,model-aided-dp=20,map-dqn=300,dqn=300"
@@ -59,8 +62,6 @@ LEVELS = {
 
 def write_scenarios(folder: Path, levels: list[str]) -> dict[str, str]:
     """One scenario file per level (the builtin ray-traced paper scenario plus its [map_errors])."""
-    from skyharvest._io import atomic_write_text
-
     base = (resources.files("skyharvest") / "data" / "scenarios" / "paper-raytraced.toml").read_text()
     out = {}
     for level in levels:
@@ -69,7 +70,7 @@ def write_scenarios(folder: Path, levels: list[str]) -> dict[str, str]:
             f"{k} = {json.dumps(v)}\n" for k, v in errors.items())
         path = folder / ("paper-raytraced.toml" if errors is None else f"paper-raytraced-map-{level}.toml")
         if not path.exists() or path.read_text() != text:
-            atomic_write_text(path, text, overwrite=True)
+            harness.write_text(path, text, overwrite=True)
         out[level] = str(path)
     return out
 
@@ -79,7 +80,7 @@ def diagnose(scenario_path: str, seeds: int) -> dict:
     the anchors-only localization with the misfit sigmas (learn/residual.py) on the same measurements (the
     default joint learner already localizes with them)."""
     from skyharvest.learn.channel_net import anchor_training_set
-    from skyharvest.learn.learned_world import run_pipeline
+    from skyharvest.learn.pipeline import run_pipeline
     from skyharvest.learn.localize import localize_nodes
     from skyharvest.learn.residual import with_misfit_sigmas
     from skyharvest.scenario import load_scenario
@@ -219,11 +220,12 @@ def main(argv=None) -> int:
     ap.add_argument("--config", type=Path, default=None, help="training settings (skyharvest config)")
     ap.add_argument("--summarise-only", action="store_true",
                     help="run nothing: summarise the runs already finished in OUT/sweep (a partial study)")
+    ap.add_argument("--results", type=Path, default=None, metavar="FILE",
+                    help="also write study.json here (e.g. benchmarks/results/raytraced_study.json; replaced)")
     args = ap.parse_args(argv)
 
     import skyharvest
-    from skyharvest._io import atomic_write_json, atomic_write_text
-    from skyharvest.agents.config import load_train_config
+    from skyharvest.settings import load_settings
     from skyharvest.experiments.report import load_runs
     from skyharvest.experiments.sweep import parse_real_episodes, sweep
     from skyharvest.planner import optimal_plan
@@ -245,7 +247,7 @@ def main(argv=None) -> int:
     optimum = optimal_plan(truth).expected_data
     print(f"ray-traced world: {build_s:.1f} s ({truth.channel.last_build}), optimum {optimum:.4f}", flush=True)
 
-    cfg = load_train_config(args.config).to_dict()
+    cfg = load_settings(args.config).to_dict()
     named = [p.partition("=")[0].strip() for p in args.real_episodes.split(",") if "=" in p]
     episodes = parse_real_episodes(args.real_episodes, list(dict.fromkeys(methods + [m for m in named if m in METHODS])))
     counts, runs = {}, []
@@ -271,16 +273,19 @@ def main(argv=None) -> int:
 
     md = markdown(summary, diagnostics, optimum)
     print(md)
-    atomic_write_text(args.out / "study.md", md, overwrite=True)
-    atomic_write_json(args.out / "study.json", {
-        "benchmark": "raytraced_study", "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
-        "machine": {"cpus": os.cpu_count(), "platform": platform.platform(), "python": sys.version.split()[0],
-                    "skyharvest": skyharvest.__version__, "load_average": os.getloadavg()[0]},
+    harness.write_text(args.out / "study.md", md, overwrite=True)
+    study = {
+        **harness.header("raytraced_study", argv, machine_extra={
+            "python": sys.version.split()[0], "skyharvest": skyharvest.__version__,
+            "load_average": os.getloadavg()[0]}),
         "settings": {"seeds": args.seeds, "methods": methods, "real_episodes": args.real_episodes, "levels": levels,
                      "map_errors": {lv: LEVELS[lv] for lv in levels}, "jobs": args.jobs},
         "truth": {"optimum": optimum, "build_seconds": build_s, "served": truth.channel.last_build},
         "sweep": counts, "summary": summary, "diagnostics": diagnostics, "figure": figure, "markdown": md,
-        "total_seconds": time.perf_counter() - t0}, overwrite=True)
+        "total_seconds": time.perf_counter() - t0}
+    harness.write_json(args.out / "study.json", study, overwrite=True)
+    if args.results is not None:
+        harness.write_json(args.results, study, overwrite=True)
     return 0
 
 

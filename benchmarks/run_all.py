@@ -5,27 +5,28 @@ Run by hand or with ``make bench``:
     .venv/bin/python benchmarks/run_all.py [--quick] [--out benchmarks/results/core.json]
 
 Prints a markdown table and writes the numbers to ``benchmarks/results/core.json`` (atomically: a
-temporary file beside it, then a rename). Timings use ``time.perf_counter`` and report the best of a
+temporary file beside it, then a rename; the common header of ``benchmarks/harness.py`` first). Timings use ``time.perf_counter`` and report the best of a
 few repeats. Nothing here is asserted: a target that is missed is reported as ``MISS``, not an error.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
-import subprocess
 import sys
 import tempfile
 import time
-from datetime import datetime, timezone
 from pathlib import Path
 
 import numpy as np
 
 HERE = Path(__file__).resolve().parent
-DEFAULT_OUT = HERE / "results" / "core.json"
+if str(HERE) not in sys.path:
+    sys.path.insert(0, str(HERE))
+import harness  # noqa: E402 (the benchmarks' shared harness, beside this file)
+
+DEFAULT_OUT = harness.RESULTS / "core.json"
 PAPER_SIZE = (600.0, 800.0)
 
 
@@ -73,22 +74,6 @@ def _fmt(value: float | None, unit: str) -> str:
     return f"{value:g} {unit}"
 
 
-def write_json_atomic(path: Path, obj) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as fh:
-            json.dump(obj, fh, indent=1)
-            fh.write("\n")
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.chmod(tmp, 0o644)  # mkstemp makes it private
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-
-
 def random_nodes(city, n: int, rng: np.random.Generator, height: float = 0.0) -> np.ndarray:
     """``n`` node positions uniform over the map and outside every building (rejection sampling)."""
     lx, ly = city.size
@@ -113,20 +98,19 @@ def bench_fresh_process(report: Report) -> None:
     )
     times = []
     for _ in range(2):  # the first may also write numba's on-disk cache
-        t = time.perf_counter()
-        out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True)
-        wall = time.perf_counter() - t
-        imp, build = map(float, out.stdout.split())
-        times.append((wall, imp, build))
-    wall, imp, build = min(times)
-    report.add("paper world, fresh process: whole run (interpreter + imports + build)", wall, "s")
+        run = harness.run_python(code, check=True)
+        imp, build = map(float, run.stdout.split())
+        times.append((run.wall_s, imp, build, run.peak_rss_mb))
+    wall, imp, build, peak = min(times)
+    report.add("paper world, fresh process: whole run (interpreter + imports + build)", wall, "s",
+               peak_rss_mb=peak)
     report.add("paper world, fresh process: imports", imp, "s")
     report.add("paper world, fresh process: load scenario + build world (numba cache warm)", build, "s",
                target="<= 2 s", ok=build <= 2.0)
     with tempfile.TemporaryDirectory() as cache:
         env = {**os.environ, "NUMBA_CACHE_DIR": cache}
-        out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True, env=env)
-    _, build_jit = map(float, out.stdout.split())
+        run = harness.run_python(code, env=env, check=True)
+    _, build_jit = map(float, run.stdout.split())
     report.add("paper world, fresh process: load scenario + build world (empty numba cache: JIT compile)",
                build_jit, "s")
 
@@ -293,19 +277,17 @@ def main(argv=None) -> int:
     print(md)
     print(f"\n(total benchmark time {total:.1f} s)")
     result = {
-        "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        **harness.header("core", argv, machine_extra={
+            "numba_threads": numba.get_num_threads(), "processor": platform.processor() or platform.machine(),
+            "python": platform.python_version(), "numpy": np.__version__, "numba": numba.__version__,
+            "skyharvest": skyharvest.__version__}, versions_extra={"numba": numba.__version__}),
         "quick": args.quick,
-        "machine": {
-            "cpus": os.cpu_count(), "numba_threads": numba.get_num_threads(), "platform": platform.platform(),
-            "processor": platform.processor() or platform.machine(), "python": platform.python_version(),
-            "numpy": np.__version__, "numba": numba.__version__, "skyharvest": skyharvest.__version__,
-        },
         "timing": "time.perf_counter, best of repeats",
         "total_seconds": total,
         "results": report.rows,
         "markdown": md,
     }
-    write_json_atomic(args.out, result)
+    harness.write_json(args.out, result, overwrite=True)
     print(f"wrote {args.out}")
     return 0
 

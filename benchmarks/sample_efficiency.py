@@ -20,17 +20,18 @@ prints a markdown table. Nothing is asserted.
 from __future__ import annotations
 
 import argparse
-import os
-import platform
 import sys
 import time
-from datetime import datetime, timezone
 from pathlib import Path
 
 import numpy as np
 
 HERE = Path(__file__).resolve().parent
-RESULTS = HERE / "results"
+if str(HERE) not in sys.path:
+    sys.path.insert(0, str(HERE))
+import harness  # noqa: E402 (the benchmarks' shared harness, beside this file)
+
+RESULTS = harness.RESULTS
 METHODS = ("model-aided", "model-aided-dp", "dqn")
 
 
@@ -106,7 +107,6 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
 
     import skyharvest
-    from skyharvest._io import atomic_write_json
     from skyharvest.experiments.report import load_runs
     from skyharvest.experiments.sweep import sweep
 
@@ -125,10 +125,9 @@ def main(argv=None) -> int:
     s = summarise(runs)
     md = tables(s, solo)
     print(md)
-    atomic_write_json(args.json, {
-        "benchmark": "sample_efficiency", "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
-        "machine": {"cpus": os.cpu_count(), "platform": platform.platform(), "python": sys.version.split()[0],
-                    "skyharvest": skyharvest.__version__},
+    harness.write_json(args.json, {
+        **harness.header("sample_efficiency", argv, machine_extra={
+            "python": sys.version.split()[0], "skyharvest": skyharvest.__version__}),
         "sweep_dir": str(sweep_dir), "solo": solo, "summary": s, "markdown": md,
         "total_seconds": time.perf_counter() - t0}, overwrite=True)
     return 0

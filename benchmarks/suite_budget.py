@@ -14,36 +14,24 @@ are wall clock on whatever else the machine runs, nothing is asserted.
 from __future__ import annotations
 
 import argparse
-import json
 import os
-import platform
 import sys
 import tempfile
 import time
-from datetime import datetime, timezone
 from pathlib import Path
 
-import numpy as np
-
 HERE = Path(__file__).resolve().parent
-RESULTS = HERE / "results"
+if str(HERE) not in sys.path:
+    sys.path.insert(0, str(HERE))
+import harness  # noqa: E402 (the benchmarks' shared harness, beside this file)
+
+RESULTS = harness.RESULTS
 TARGETS = {"max_lattice_positions": 300, "max_world_build_s": 0.5}
-
-
-def _write_json(path: Path, obj) -> None:
-    from skyharvest._io import atomic_write
-
-    def write(tmp: Path) -> None:
-        tmp.write_text(json.dumps(obj, indent=1) + "\n")
-        os.chmod(tmp, 0o644)
-
-    atomic_write(path, write, overwrite=True)
+QUANTILES = ("min", "median", "p90", "max")
 
 
 def _quantiles(values) -> dict:
-    v = np.asarray(values, dtype=float)
-    return {"min": float(v.min()), "median": float(np.median(v)), "p90": float(np.quantile(v, 0.9)),
-            "max": float(v.max())}
+    return harness.quantiles(values, QUANTILES)
 
 
 def main(argv=None) -> int:
@@ -93,15 +81,14 @@ def main(argv=None) -> int:
         for t in r["tags"]:
             tags[t] = tags.get(t, 0) + 1
     result = {
-        "benchmark": "suite_budget", "when": datetime.now(timezone.utc).isoformat(timespec="seconds"),
-        "machine": {"cpus": os.cpu_count(), "python": sys.version.split()[0], "platform": platform.platform(),
-                    "load_avg_1m": os.getloadavg()[0]},
+        **harness.header("suite_budget", argv, machine_extra={"python": sys.version.split()[0],
+                                                              "load_avg_1m": os.getloadavg()[0]}),
         "n": args.n, "seed": args.seed, "write_suite_s": write_s, "targets": TARGETS, "tags": tags,
         "met": {"max_lattice_positions": summary["lattice_positions"]["max"] <= TARGETS["max_lattice_positions"],
                 "max_world_build_s": summary["world_build_s"]["max"] <= TARGETS["max_world_build_s"]},
         "summary": summary, "scenarios": rows,
     }
-    _write_json(args.out, result)
+    harness.write_json(args.out, result, overwrite=True)
     print(f"suite seed {args.seed}, {args.n} scenarios (written in {write_s:.2f} s); tags {tags}")
     print("| measure | min | median | p90 | max |\n|---|---:|---:|---:|---:|")
     for k, q in summary.items():

@@ -14,10 +14,12 @@ import os
 import sys
 import tempfile
 import time
-from datetime import datetime, timezone
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
+if str(HERE) not in sys.path:
+    sys.path.insert(0, str(HERE))
+import harness  # noqa: E402 (the benchmarks' shared harness, beside this file)
 
 
 def timed_sweep(jobs: int, seeds: int, episodes: int, method: str) -> tuple[float, list]:
@@ -38,9 +40,8 @@ def main(argv=None) -> int:
     ap.add_argument("--seeds", type=int, default=6)
     ap.add_argument("--episodes", type=int, default=150)
     ap.add_argument("--method", default="dqn")
-    ap.add_argument("--out", type=Path, default=HERE / "results" / "sweep_speedup.json")
+    ap.add_argument("--out", type=Path, default=harness.RESULTS / "sweep_speedup.json")
     args = ap.parse_args(argv)
-    from skyharvest._io import atomic_write_json
 
     one, c1 = timed_sweep(1, args.seeds, args.episodes, args.method)
     print(f"1 job: {one:.1f} s", flush=True)
@@ -49,9 +50,8 @@ def main(argv=None) -> int:
     speedup = one / two
     same = c1 == c2
     print(f"speed-up {speedup:.2f}x (target >= 1.7x); same curves with 1 and 2 jobs: {same}")
-    atomic_write_json(args.out, {
-        "benchmark": "sweep_speedup", "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
-        "cpus": os.cpu_count(), "method": args.method, "seeds": args.seeds, "real_episodes": args.episodes,
+    harness.write_json(args.out, {
+        **harness.header("sweep_speedup", argv), "cpus": os.cpu_count(), "method": args.method, "seeds": args.seeds, "real_episodes": args.episodes,
         "wall_1_job_s": one, "wall_2_jobs_s": two, "speedup": speedup, "same_curves": same}, overwrite=True)
     return 0
 

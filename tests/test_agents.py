@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from skyharvest.agents.buffers import ReplayBuffer, sample_union
-from skyharvest.agents.config import DQNConfig
+from skyharvest.settings import DQNConfig
 from skyharvest.agents.dqn import DQNAgent
 from skyharvest.agents.evaluate import real_episodes_to
 from skyharvest.agents.features import ObsEncoder

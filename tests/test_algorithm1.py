@@ -10,8 +10,10 @@ import numpy as np
 import pytest
 import torch
 
-from skyharvest.agents.config import TrainConfig
-from skyharvest.agents.methods import ModelAidedDQN, RunContext, StandardDQN
+from skyharvest.agents.algorithm1 import ModelAidedDQN
+from skyharvest.agents.baselines import StandardDQN
+from skyharvest.settings import TrainConfig
+from skyharvest.agents.context import RunContext
 
 I, N_TARGET = 5, 7
 
@@ -72,7 +74,7 @@ def test_simulated_episodes_in_parallel_each_count(tiny):
     from skyharvest.agents.buffers import ReplayBuffer
     from skyharvest.agents.dqn import DQNAgent
     from skyharvest.agents.features import ObsEncoder
-    from skyharvest.agents.simulate import train_in_world
+    from skyharvest.agents.algorithm1 import train_in_world
     from skyharvest.vector_env import VectorHarvest
 
     world = tiny.world()

@@ -16,7 +16,7 @@ import torch
 
 from skyharvest.agents.checkpoint import (CHECKPOINT, CHECKPOINT_FORMAT, CHECKPOINT_VERSION, from_data,
                                           read_checkpoint, to_data)
-from skyharvest.agents.config import TrainConfig
+from skyharvest.settings import TrainConfig
 from skyharvest.agents.train import train
 from skyharvest.errors import SkyharvestError
 from skyharvest.scenario import load_scenario
@@ -267,22 +267,22 @@ def test_a_measurement_log_with_pickled_objects_never_runs(sc, tmp_path):
 @pytest.mark.parametrize("name, reader", [("config.toml", "config"), ("city.json", "city"),
                                           ("scenario.toml", "scenario")])
 def test_other_inputs_refuse_binary_garbage_in_one_line(tmp_path, name, reader):
-    from skyharvest.agents.config import load_train_config
+    from skyharvest.settings import load_settings
     from skyharvest.city import load_city
     from skyharvest.scenario import load_scenario as load
 
     path = tmp_path / name
     path.write_bytes(pickle.dumps(Evil(tmp_path / "pwned")) + b"\xff\xfe")
     with pytest.raises(SkyharvestError) as exc:
-        {"config": load_train_config, "city": load_city, "scenario": load}[reader](path)
+        {"config": load_settings, "city": load_city, "scenario": load}[reader](path)
     _one_line(exc)
     assert not (tmp_path / "pwned").exists()
 
 
 def test_training_settings_errors_name_their_file_and_section():
-    from skyharvest.agents.config import train_config_from_mapping
+    from skyharvest.settings import parse_settings
 
     for section in ("dqn", "model"):
         with pytest.raises(SkyharvestError) as exc:
-            train_config_from_mapping({section: {"nope": 1}}, where="config run.toml")
+            parse_settings({section: {"nope": 1}}, where="config run.toml")
         assert _one_line(exc).startswith(f"config run.toml: {section}.nope: unknown key")

@@ -138,7 +138,7 @@ def test_lonlat_footprints_are_projected_as_pyproj_projects_them():
 
 
 def test_metric_data_given_as_lonlat_is_refused():
-    with pytest.raises(ScenarioError, match="--crs metric") as exc:
+    with pytest.raises(ScenarioError, match="pass `crs='metric'`") as exc:
         city_from_geojson(feature(rect(500000, 4800000, 500010, 4800010)), crs="lonlat")
     assert "\n" not in str(exc.value)
     with pytest.raises(ScenarioError, match="span"):

@@ -80,3 +80,25 @@ def test_city_generate_writes_a_loadable_city(tmp_path, capsys):
     assert (load_city(out).boxes == ref.boxes).all()
     assert main(["city", str(tmp_path / "d.json"), "--height-range", "40", "5"]) == 2
     assert "--height-range" in capsys.readouterr().err
+
+
+def test_library_parameter_names_become_the_flags_the_user_typed():
+    from skyharvest.cli import build_parser, flags_of, for_the_command_line
+
+    flags = flags_of(build_parser(), "train")
+    assert flags["real_episodes"] == "--real-episodes" and flags["out"] == "--out"
+    said = for_the_command_line
+    assert said("`out` r: holds a checkpoint; pass `resume=True` to continue it", flags) == \
+        "--out r: holds a checkpoint; pass --resume to continue it"
+    assert said("`real_episodes` must be >= 1 (got 0)", flags) == "--real-episodes must be >= 1 (got 0)"
+    assert said("x: exists; pass `overwrite=True`", flags) == "x: exists; pass --force"  # an alias
+    assert said("`plot_dir` is not a flag here", flags) == "plot_dir is not a flag here"  # quotes dropped only
+    assert said("real_episodes: no value", flags_of(build_parser(), "sweep")) == "--real-episodes: no value"
+    assert said("pass `crs='metric'`", flags_of(build_parser(), "city")) == "pass --crs metric"
+    assert said("pass `crs='metric'`", flags) == "pass crs='metric'"  # train has no --crs
+
+
+def test_train_error_names_the_flag(capsys, tmp_path):
+    assert main(["train", "paper", "--method", "dqn", "--real-episodes", "0", "--quiet"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == "skyharvest: error: --real-episodes must be >= 1 (got 0)"

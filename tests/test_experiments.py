@@ -28,6 +28,12 @@ def test_parse_real_episodes():
     for bad in ("x", "0", "dqn=3", "foo=3,4"):
         with pytest.raises(SkyharvestError):
             parse_real_episodes(bad, ["dqn", "map-dqn"] if bad != "dqn=3" else ["dqn", "map-dqn"])
+    # a mapping, as reproduce passes its plan: no text round trip, the same checks
+    assert parse_real_episodes({"dqn": 30, "map-dqn": 5}, ["dqn", "map-dqn"]) == {"dqn": 30, "map-dqn": 5}
+    for bad in ({"dqn": 3}, {"dqn": 3, "map-dqn": 0}, {"dqn": 3, "map-dqn": 2.5}, {"dqn": 3, "map-dqn": True},
+                {"dqn": 3, "map-dqn": 4, "foo": 1}):
+        with pytest.raises(SkyharvestError, match="^`real_episodes`: "):
+            parse_real_episodes(bad, ["dqn", "map-dqn"])
 
 
 def test_sweep_skips_finished_and_redoes_missing(tmp_path):
@@ -55,12 +61,18 @@ def test_same_seed_same_run_in_a_sweep(tmp_path):
     assert a["curve"] == b["curve"]
 
 
-def test_failing_run_is_isolated_and_recorded(tmp_path):
+def test_failing_run_is_isolated_and_recorded(tmp_path, monkeypatch):
+    from skyharvest.learn.learner import WorldLearner
+
+    def broken_update(self, log):
+        raise RuntimeError("planted failure in the learner")
+
     good = write_tiny(tmp_path, "good.toml")
     broken = tmp_path / "sw"
-    # Learning settings the learner refuses: the model-aided run raises inside train, the DQN run is unaffected.
-    c = sweep([good], ["dqn", "model-aided-dp"], 1, 2, broken,
-              config={**FAST, "learning": {"no_such_setting": 1}}, progress=False)
+    # A learner that fails: the model-aided run raises inside train (in this process: one job), the DQN run,
+    # which learns no world, is unaffected. (Bad settings are refused before any run: tests/test_settings.py.)
+    monkeypatch.setattr(WorldLearner, "update", broken_update)
+    c = sweep([good], ["dqn", "model-aided-dp"], 1, 2, broken, config=FAST, progress=False)
     errs = sorted((broken / "runs").glob("*.error.json"))
     oks = sorted(p for p in (broken / "runs").glob("*.json") if not p.name.endswith(".error.json"))
     assert c["error"] == 1 and c["ok"] == 1 and len(errs) == 1 and len(oks) == 1
@@ -70,7 +82,7 @@ def test_failing_run_is_isolated_and_recorded(tmp_path):
 
 @pytest.mark.slow
 def test_sweep_survives_sigkill(tmp_path):
-    from skyharvest.agents.config import TrainConfig
+    from skyharvest.settings import TrainConfig
     from skyharvest.agents.train import train
     from skyharvest.scenario import load_scenario
 

@@ -10,12 +10,12 @@ import math
 import numpy as np
 import pytest
 
-from skyharvest.agents.config import TrainConfig
+from skyharvest.settings import TrainConfig
 from skyharvest.agents.train import train
 from skyharvest.cli import main
 from skyharvest.errors import LearningError, SkyharvestError
 from skyharvest.learn.campaign import read_campaign, write_campaign
-from skyharvest.learn.learned_world import fly_random_safe
+from skyharvest.learn.pipeline import fly_random_safe
 from skyharvest.learn.learner import WorldLearner
 from skyharvest.learn.log import MeasurementLog
 from skyharvest.planner import optimal_plan
@@ -326,9 +326,9 @@ def test_train_refuses_campaign_misuse(tiny_campaign, tmp_path, capsys):
     other = MeasurementLog.for_scenario(sc)
     other.extend(log)
     other.add([[50.0, 50.0]], [0], [-70.0], 9)
-    with pytest.raises(SkyharvestError, match="another --measurements campaign"):
+    with pytest.raises(SkyharvestError, match="another `measurements` campaign"):
         train(sc, "model-aided-dp", 0, 2, cfg, out=out, resume=True, measurements=other)
-    with pytest.raises(SkyharvestError, match="another --measurements campaign"):
+    with pytest.raises(SkyharvestError, match="another `measurements` campaign"):
         train(sc, "model-aided-dp", 0, 2, cfg, out=out, resume=True)
     assert "learns no world" in _error(["train", path, "--method", "dqn", "--real-episodes", "1",
                                         "--measurements", str(camp)], capsys)

@@ -195,7 +195,7 @@ def test_start_separation_by_hand():
 
 @pytest.fixture(scope="module")
 def tiny_run(tiny):
-    from skyharvest.learn.learned_world import fly_random_safe, learn_channel
+    from skyharvest.learn.pipeline import fly_random_safe, learn_channel
 
     log = MeasurementLog.for_scenario(tiny)
     fly_random_safe(tiny.world(), log, flights=2, seed=0)

@@ -12,7 +12,8 @@ from skyharvest.geometry import los_reference
 from skyharvest.learn.channel_data import TrainingSet
 from skyharvest.learn.channel_net import ChannelNetConfig
 from skyharvest.learn.joint import JointConfig, learn_jointly
-from skyharvest.learn.learned_world import LearningConfig, fly_random_safe, learn_channel, run_pipeline
+from skyharvest.learn.pipeline import fly_random_safe, learn_channel, run_pipeline
+from skyharvest.learn.learner import LearningConfig
 from skyharvest.learn.learner import WorldLearner
 from skyharvest.learn.localize import FeasibleMap, NodeObjective, NodePosterior, local_minima, posterior_weights
 from skyharvest.learn.log import MeasurementLog
@@ -164,7 +165,7 @@ def test_joint_fit_on_noise_free_measurements_recovers_channel_and_positions(pap
     fit = learn_jointly(log, paper, seed=0)
     errors = sorted(math.dist(e.position, paper.nodes_xy[e.node]) for e in fit.estimates)
     assert errors[-1] < 0.5, errors
-    from skyharvest.learn.learned_world import channel_rmse
+    from skyharvest.learn.pipeline import channel_rmse
 
     rmse = channel_rmse(paper_world, fit.channel)
     assert rmse["los"] < 0.05 and rmse["nlos"] < 0.05, rmse

@@ -13,7 +13,7 @@ from skyharvest.errors import LearningError
 from skyharvest.learn.channel_data import TrainingSet
 from skyharvest.learn.channel_net import ChannelNetConfig, train_channel
 from skyharvest.learn.joint import JointConfig
-from skyharvest.learn.learned_world import channel_rmse, fly_random_safe
+from skyharvest.learn.pipeline import channel_rmse, fly_random_safe
 from skyharvest.learn.learner import WorldLearner
 from skyharvest.learn.link_class import LinkClassConfig, los_posterior, train_with_link_classes
 from skyharvest.learn.log import MeasurementLog

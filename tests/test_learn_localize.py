@@ -9,7 +9,7 @@ import pytest
 from skyharvest.channel import link_geometry
 from skyharvest.errors import LearningError
 from skyharvest.geometry import los_reference
-from skyharvest.learn.learned_world import fly_random_safe, learn_channel
+from skyharvest.learn.pipeline import fly_random_safe, learn_channel
 from skyharvest.learn.localize import FeasibleMap, NodeObjective, localize_nodes
 from skyharvest.learn.log import MeasurementLog
 from skyharvest.world import World

@@ -253,7 +253,7 @@ def test_model_tempering_widens_the_posterior():
 def test_posterior_draws_read_the_learned_channel_from_its_table(paper, paper_world):
     """The tabulated channel (posterior draws' gains) agrees with the network it tabulates to 0.01 dB on the
     paper lattice's links, both classes; and a draw's anchors keep their known positions."""
-    from skyharvest.learn.learned_world import fly_random_safe
+    from skyharvest.learn.pipeline import fly_random_safe
     from skyharvest.learn.learner import WorldLearner
 
     log = MeasurementLog.for_scenario(paper)

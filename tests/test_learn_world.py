@@ -5,8 +5,8 @@ import pytest
 
 from skyharvest.env import DataHarvestEnv
 from skyharvest.errors import LearningError
-from skyharvest.learn.learned_world import (channel_rmse, estimated_positions, fly_random_safe, learned_world,
-                                            run_pipeline)
+from skyharvest.learn.pipeline import channel_rmse, fly_random_safe, run_pipeline
+from skyharvest.learn.learned_world import estimated_positions, learned_world
 from skyharvest.learn.learner import WorldLearner, learning_config_from_dict
 from skyharvest.learn.localize import NodeEstimate
 from skyharvest.learn.log import MeasurementLog

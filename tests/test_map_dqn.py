@@ -7,7 +7,7 @@ import torch
 from torch import nn
 
 from skyharvest.agents.cnn import MapQNetwork
-from skyharvest.agents.config import DQNConfig, MapDQNConfig, TrainConfig, config_to_toml, load_train_config
+from skyharvest.settings import DQNConfig, MapDQNConfig, TrainConfig, load_settings, settings_to_toml
 from skyharvest.agents.dqn import DQNAgent
 from skyharvest.agents.map_obs import (MapObservation, building_summary, global_maps, global_shape, local_maps,
                                        map_layers)
@@ -223,15 +223,15 @@ def test_softmax_exploration_samples_the_boltzmann_distribution():
 def test_map_dqn_config_toml_roundtrip_and_errors(tmp_path):
     cfg = TrainConfig(map_dqn=MapDQNConfig(layers=("radio", "end"), local_size=5, lr=1e-3, global_map=False))
     path = tmp_path / "c.toml"
-    path.write_text(config_to_toml(cfg))
-    assert load_train_config(path) == cfg
+    path.write_text(settings_to_toml(cfg))
+    assert load_settings(path) == cfg
     assert TrainConfig.from_dict(cfg.to_dict()) == cfg
     for bad, text in ((['layers = ["radio", "roads"]'], "map_dqn.layers"), (["local_size = 4"], "local_size"),
                       (["local_map = false", "global_map = false"], "needs local_map or global_map"),
                       (['exploration = "greedy"'], "exploration")):
         path.write_text("[map_dqn]\n" + "\n".join(bad) + "\n")
         with pytest.raises(SkyharvestError, match=text):
-            load_train_config(path)
+            load_settings(path)
 
 
 TINY_MAP = {"map_dqn": {"hidden": [32, 32], "local_size": 3, "global_scaling": 1, "conv_layers": 1,
@@ -248,7 +248,8 @@ def test_map_agent_improves_on_a_tiny_scenario():
 
 
 def test_deployed_network_is_the_one_flown_and_scored():
-    from skyharvest.agents.methods import RunContext, make_method
+    from skyharvest.agents.context import RunContext
+    from skyharvest.agents.registry import make_method
 
     sc = scenario_from_dict(tiny_scenario_dict(battery=6.0), origin="tiny6")
     flown = {}
@@ -278,7 +279,8 @@ def test_state_keys_never_collide_at_full_and_empty_battery():
 
 
 def test_default_map_agent_on_a_small_lattice_pads_its_global_map():
-    from skyharvest.agents.methods import RunContext, make_method
+    from skyharvest.agents.context import RunContext
+    from skyharvest.agents.registry import make_method
 
     assert global_shape(4, 4, 3) == (3, 3) and global_shape(4, 4, 3, min_blocks=5) == (5, 5)
     assert global_shape(13, 17, 3, min_blocks=5) == (9, 11)  # the paper lattice is wide enough already
@@ -296,7 +298,8 @@ def test_default_map_agent_on_a_small_lattice_pads_its_global_map():
 
 def test_map_layers_read_the_uav_map_and_the_true_radio_map():
     from skyharvest.agents.map_obs import known_city
-    from skyharvest.agents.methods import RunContext, make_method
+    from skyharvest.agents.context import RunContext
+    from skyharvest.agents.registry import make_method
 
     sc = scenario_from_dict(tiny_scenario_dict(battery=6.0), origin="tiny6")
     assert known_city(sc) is sc.uav_city is sc.city

@@ -9,7 +9,8 @@ import pytest
 from skyharvest.city import City
 from skyharvest.geometry import los_reference
 from skyharvest.learn.channel_net import anchor_training_set
-from skyharvest.learn.learned_world import fly_random_safe, learned_world, run_pipeline
+from skyharvest.learn.pipeline import fly_random_safe, run_pipeline
+from skyharvest.learn.learned_world import learned_world
 from skyharvest.learn.log import MeasurementLog
 from skyharvest.scenario import load_scenario, scenario_from_dict
 

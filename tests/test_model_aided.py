@@ -4,14 +4,15 @@ learned optimum, relabelled simulated rewards, and exploring real flights that c
 import numpy as np
 import pytest
 
+from skyharvest.agents.algorithm1 import ModelAidedDQN, demonstration, relabel, train_until_near_optimal
 from skyharvest.agents.buffers import ReplayBuffer
-from skyharvest.agents.config import TrainConfig
+from skyharvest.settings import TrainConfig
+from skyharvest.agents.context import RunContext
 from skyharvest.agents.dqn import DQNAgent
 from skyharvest.agents.evaluate import evaluate_actions
-from skyharvest.agents.methods import ModelAidedDQN, ModelAidedPlanning, RunContext
-from skyharvest.agents.simulate import demonstration, relabel, train_until_near_optimal
+from skyharvest.agents.planning import ModelAidedPlanning
 from skyharvest.env import DataHarvestEnv
-from skyharvest.learn.learned_world import fly_random_safe
+from skyharvest.learn.pipeline import fly_random_safe
 from skyharvest.learn.learner import WorldLearner
 from skyharvest.learn.log import MeasurementLog
 from skyharvest.planner import fly, optimal_plan, trajectory_of

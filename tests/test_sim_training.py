@@ -6,9 +6,10 @@ import json
 import numpy as np
 import pytest
 
-from skyharvest.agents.config import TrainConfig
+from skyharvest.agents.algorithm1 import ModelAidedDQN
+from skyharvest.settings import TrainConfig
+from skyharvest.agents.context import RunContext
 from skyharvest.agents.evaluate import greedy_rollout
-from skyharvest.agents.methods import ModelAidedDQN, RunContext
 from skyharvest.agents.train import train
 from skyharvest.planner import fly, optimal_plan
 
@@ -88,7 +89,7 @@ def _batch_syncs(world, sync_steps: int, seed: int = 0) -> tuple[list[int], int]
     from skyharvest.agents.buffers import ReplayBuffer
     from skyharvest.agents.dqn import DQNAgent
     from skyharvest.agents.features import ObsEncoder
-    from skyharvest.agents.simulate import train_in_world
+    from skyharvest.agents.algorithm1 import train_in_world
     from skyharvest.vector_env import VectorHarvest
 
     cfg = TrainConfig.from_dict({"dqn": {"hidden": [16], "learning_starts": 1, "batch_size": 8}}).dqn
@@ -122,20 +123,24 @@ def test_episode_rule_syncs_bunch_at_the_end_of_a_batch_and_periodic_syncs_do_no
 
 
 def test_new_settings_are_validated():
-    from skyharvest.agents.config import train_config_from_mapping
+    from skyharvest.settings import parse_settings
     from skyharvest.errors import SkyharvestError
 
+    from skyharvest.settings import ModelAidedConfig
+
     with pytest.raises(ValueError, match=r"^model\.sim_sync_steps: must be >= 0$"):
-        TrainConfig.from_dict({"model": {"sim_sync_steps": -1}}).validate()
+        TrainConfig(model=ModelAidedConfig(sim_sync_steps=-1)).validate()
     with pytest.raises(SkyharvestError, match="sim_sync_steps") as err:
-        train_config_from_mapping({"model": {"sim_sync_steps": -8}})
+        parse_settings({"model": {"sim_sync_steps": -8}})
     assert "\n" not in str(err.value)
     with pytest.raises(SkyharvestError, match="sim_sync_steps: must be int"):
-        train_config_from_mapping({"model": {"sim_sync_steps": 6.5}})
+        parse_settings({"model": {"sim_sync_steps": 6.5}})
     assert TrainConfig().model.sim_sync_steps == 64
     for bad in (0.0, 1.5):
         with pytest.raises(ValueError, match=r"^model\.gamma: must be in \(0, 1\]$"):
-            TrainConfig.from_dict({"model": {"gamma": bad}}).validate()
+            TrainConfig(model=ModelAidedConfig(gamma=bad)).validate()
+        with pytest.raises(SkyharvestError, match=r"^settings: model\.gamma: must be in \(0, 1\]$"):
+            TrainConfig.from_dict({"model": {"gamma": bad}})
     TrainConfig.from_dict({"model": {"gamma": 1.0}}).validate()
 
 

@@ -183,7 +183,7 @@ def test_a_crafted_checkpoint_in_a_sweep_directory_never_runs(sc, reference, tmp
 
 
 def test_torn_or_foreign_event_rows_are_dropped_on_resume(sc, tmp_path):
-    from skyharvest.agents.config import TrainConfig
+    from skyharvest.settings import TrainConfig
     from skyharvest.scenario import load_scenario
 
     scenario, cfg = load_scenario(sc), TrainConfig.from_dict(FAST)

@@ -5,7 +5,7 @@ import json
 import pandas as pd
 import pytest
 
-from skyharvest.agents.config import TrainConfig
+from skyharvest.settings import TrainConfig
 from skyharvest.agents.train import train
 from skyharvest.experiments.sweep import sweep
 from skyharvest.scenario import load_scenario

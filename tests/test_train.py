@@ -9,7 +9,7 @@ import sys
 import numpy as np
 import pytest
 
-from skyharvest.agents.config import TrainConfig
+from skyharvest.settings import TrainConfig
 from skyharvest.agents.train import METHODS, RunContext, StandardDQN, train
 from skyharvest.planner import optimal_plan
 from skyharvest.scenario import load_scenario
@@ -128,10 +128,10 @@ def test_resume_equals_the_unbroken_run(tiny6, tmp_path, method):
 
 @pytest.mark.slow
 def test_resume_after_sigkill_equals_the_unbroken_run(tiny_file, tiny6, tmp_path):
-    from skyharvest.agents.config import config_to_toml
+    from skyharvest.settings import settings_to_toml
 
     conf = tmp_path / "train.toml"
-    conf.write_text(config_to_toml(cfg()))
+    conf.write_text(settings_to_toml(cfg()))
     out = tmp_path / "run"
     cmd = [sys.executable, "-m", "skyharvest.cli", "train", tiny_file, "--method", "model-aided", "--seed", "2",
            "--real-episodes", "4", "--out", str(out), "--config", str(conf), "--json"]
@@ -153,11 +153,11 @@ def test_resume_after_sigkill_equals_the_unbroken_run(tiny_file, tiny6, tmp_path
 
 
 def test_train_cli_json_contract(tiny_file, tmp_path, capsys):
-    from skyharvest.agents.config import config_to_toml
+    from skyharvest.settings import settings_to_toml
     from skyharvest.cli import main
 
     conf = tmp_path / "c.toml"
-    conf.write_text(config_to_toml(cfg()))
+    conf.write_text(settings_to_toml(cfg()))
     out = tmp_path / "run"
     assert main(["train", tiny_file, "--method", "model-aided-dp", "--seed", "1", "--real-episodes", "2",
                  "--config", str(conf), "--out", str(out), "--json", "--quiet"]) == 0

@@ -40,9 +40,10 @@ _API = {
     "DataHarvestEnv": "env",
     "MeasurementLog": "learn.log", "read_campaign": "learn.campaign", "write_campaign": "learn.campaign",
     "WorldLearner": "learn.learner",
-    "run_pipeline": "learn.learned_world", "learned_world": "learn.learned_world",
-    "fly_random_safe": "learn.learned_world",
-    "train": "agents.train", "RunResult": "agents.train", "TrainConfig": "agents.config",
+    "run_pipeline": "learn.pipeline", "learned_world": "learn.learned_world",
+    "fly_random_safe": "learn.pipeline",
+    "train": "agents.train", "RunResult": "agents.train",
+    "TrainConfig": "settings", "parse_settings": "settings", "load_settings": "settings",
     "SkyharvestError": "errors", "ScenarioError": "errors", "LearningError": "errors",
 }
 __all__ = sorted(_API)

@@ -15,7 +15,7 @@ def atomic_write(path: str | os.PathLike, write: Callable[[Path], None], *, over
     """Call ``write(tmp)`` on a temporary file beside ``path``, then rename it into place."""
     path = Path(path)
     if path.exists() and not overwrite:
-        raise SkyharvestError(f"{path}: already exists (refusing to overwrite; remove it or pass --force)")
+        raise SkyharvestError(f"{path}: already exists (refusing to overwrite; remove it or pass `overwrite=True`)")
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     os.close(fd)
@@ -50,3 +50,21 @@ def read_json_object(path: Path, what: str) -> dict:
     if not isinstance(data, dict):
         raise SkyharvestError(f"{path}: unreadable {what} (not a JSON object)")
     return data
+
+
+def toml_value(v) -> str:
+    """A TOML literal for a setting or scenario value (bool, int, float, str, list/tuple, inline table):
+    the one TOML writer of the package (``tomllib`` reads, the standard library has no writer)."""
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return json.dumps(v)  # a TOML basic string is a JSON string for these plain names
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        return repr(v)  # shortest round-trip form, always with a '.' or an exponent (or inf/nan): a TOML float
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(toml_value(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{ " + ", ".join(f"{k} = {toml_value(x)}" for k, x in v.items()) + " }"
+    raise TypeError(f"no TOML form for {v!r}")

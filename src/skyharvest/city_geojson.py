@@ -185,7 +185,7 @@ def _height(props: dict, label: str, height_key: str, levels_key: str, default: 
     if default is not None:
         return float(default), "default"
     raise ScenarioError(f"{label}: no height: neither {height_key!r} nor {levels_key!r} is set "
-                        "(add one, or pass --default-height)")
+                        "(add one, or pass `default_height`)")
 
 
 # ---- geometry ----------------------------------------------------------------------------------------
@@ -257,13 +257,13 @@ def city_from_geojson(source, crs: str = "lonlat", size: tuple[float, float] | N
     else:
         data, where, default_name = source, "GeoJSON", "geojson-city"
     if crs not in ("lonlat", "metric"):
-        raise ScenarioError(f"--crs: must be lonlat or metric (got {crs!r})")
+        raise ScenarioError(f"`crs`: must be lonlat or metric (got {crs!r})")
     if not (isinstance(resolution, (int, float)) and math.isfinite(resolution) and resolution > 0):
-        raise ScenarioError(f"--resolution: must be a positive number of metres (got {resolution!r})")
+        raise ScenarioError(f"`resolution`: must be a positive number of metres (got {resolution!r})")
     if default_height is not None and not (math.isfinite(default_height) and default_height > 0):
-        raise ScenarioError(f"--default-height: must be > 0 (got {default_height!r})")
+        raise ScenarioError(f"`default_height`: must be > 0 (got {default_height!r})")
     if size is not None and not all(math.isfinite(s) and s > 0 for s in size):
-        raise ScenarioError(f"--size: must be two positive numbers (got {list(size)})")
+        raise ScenarioError(f"`size`: must be two positive numbers (got {list(size)})")
     feats = _features(data, where)
     if not feats:
         raise ScenarioError(f"{where}: no features")
@@ -287,7 +287,7 @@ def city_from_geojson(source, crs: str = "lonlat", size: tuple[float, float] | N
     if size is None:
         w, hgt = float(allxy[:, 0].max()), float(allxy[:, 1].max())
         if not (w > 0 and hgt > 0):
-            raise ScenarioError(f"{where}: the footprints lie at x <= 0 or y <= 0: pass --size or shift them")
+            raise ScenarioError(f"{where}: the footprints lie at x <= 0 or y <= 0: pass `size` or shift them")
         size = (w, hgt)
     size = (float(size[0]), float(size[1]))
     frame = box(0.0, 0.0, *size)
@@ -344,7 +344,7 @@ def _project(parsed, report: GeojsonReport, where: str):
     lon, lat = allxy[:, 0], allxy[:, 1]
     if not ((np.abs(lon) <= 180).all() and (np.abs(lat) <= 90).all()):
         raise ScenarioError(f"{where}: coordinates outside lon/lat range (|lon| <= 180, |lat| <= 90): "
-                            "for metric coordinates pass --crs metric")
+                            "for metric coordinates pass `crs='metric'`")
     span = max(lon.max() - lon.min(), lat.max() - lat.min())
     if span > MAX_SPAN_DEG:
         raise ScenarioError(f"{where}: the footprints span {span:.2f} degrees; a city is a local frame of at "

@@ -15,8 +15,9 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from . import mdp
 from .safety import SafetyController
-from .world import COST_HALF, World
+from .world import World
 
 ENV_ID = "skyharvest/DataHarvest-v0"
 
@@ -44,8 +45,8 @@ class DataHarvestEnv(gym.Env):
         self.safety = SafetyController(world.lattice, world.battery_half, 1.0 if penalty is None else penalty)
         self.reward_mode = reward
         self.observation_space = spaces.Box(0.0, 1.0, shape=(3,), dtype=np.float32)
-        self.action_space = spaces.Discrete(5)
-        self._scale = np.array([*world.city.size, world.battery_half], dtype=np.float64)
+        self.action_space = spaces.Discrete(mdp.N_ACTIONS)
+        self._xy = mdp.position_obs(world.lattice.positions, world.city.size)
         self._pos = world.lattice.positions
         self._p = world.lattice.start_index
         self._b = world.battery_half
@@ -56,8 +57,7 @@ class DataHarvestEnv(gym.Env):
         return self._p, self._b
 
     def _obs(self) -> np.ndarray:
-        x, y = self._pos[self._p]
-        return np.array([x / self._scale[0], y / self._scale[1], self._b / self._scale[2]], dtype=np.float32)
+        return mdp.observation(self._xy, self._p, self._b, self.world.battery_half)
 
     def safe_action_mask(self) -> np.ndarray:
         return self.safety.safe[self._p, self._b].copy()
@@ -72,7 +72,7 @@ class DataHarvestEnv(gym.Env):
         if self._b <= 0:
             raise RuntimeError("step() called after the episode terminated; call reset()")
         a = int(action)
-        if not 0 <= a < 5:
+        if not 0 <= a < mdp.N_ACTIONS:
             raise ValueError(f"invalid action {action!r}")
         p, b = self._p, self._b
         a_exec, overridden = self.safety.shield(p, b, a)
@@ -83,8 +83,7 @@ class DataHarvestEnv(gym.Env):
         else:
             data = float(self.world.step_data[p, a_exec])
         info["data"] = data
-        self._p = int(self.world.lattice.neighbor[p, a_exec])
-        self._b = b - int(COST_HALF[a_exec])
+        self._p, self._b = mdp.step(self.world.lattice, p, b, a_exec)
         reward = data - self.safety.penalty * overridden
         info["position"] = self._pos[self._p].copy()
         info["battery"] = self._b / 2

@@ -10,8 +10,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import mdp
 from .safety import SafetyController
-from .world import ACTIONS, COST_HALF, World
+from .world import World
 
 
 @dataclass(frozen=True)
@@ -33,18 +34,17 @@ class Plan:
 def value_table(world: World, safety: SafetyController) -> tuple[np.ndarray, np.ndarray]:
     """V[b, p]: best expected data from p with b half units left; and the argmax action (ties: lowest)."""
     P, B = world.lattice.n, safety.battery_half
-    nbr = np.maximum(world.lattice.neighbor, 0)
     V = np.full((B + 1, P), -np.inf)
     V[0, world.lattice.end_index] = 0.0
     policy = np.zeros((B + 1, P), dtype=int)
     for b in range(1, B + 1):
-        q = np.full((P, len(ACTIONS)), -np.inf)
-        for a in range(len(ACTIONS)):
-            nb = b - COST_HALF[a]
-            if nb < 0:
+        q = np.full((P, mdp.N_ACTIONS), -np.inf)
+        for a in range(mdp.N_ACTIONS):
+            if b < mdp.COST_HALF[a]:
                 continue
-            ok = safety.safe[:, b, a]
-            q[ok, a] = world.step_data[ok, a] + V[nb, nbr[ok, a]]
+            ok = np.flatnonzero(safety.safe[:, b, a])  # safe steps stay on the map
+            nxt, nb = mdp.step(world.lattice, ok, b, a)
+            q[ok, a] = world.step_data[ok, a] + V[nb, nxt]
         policy[b] = np.argmax(q, axis=1)
         V[b] = q[np.arange(P), policy[b]]
     return V, policy
@@ -59,7 +59,7 @@ def optimal_plan(world: World, safety: SafetyController | None = None) -> Plan:
     while b > 0:
         a = int(policy[b, p])
         actions.append(a)
-        p, b = int(world.lattice.neighbor[p, a]), b - int(COST_HALF[a])
+        p, b = mdp.step(world.lattice, p, b, a)
     traj = trajectory_of(world, actions)
     return Plan(float(V[safety.battery_half, world.lattice.start_index]), actions, traj)
 
@@ -90,13 +90,13 @@ def fly(world: World, actions, safety: SafetyController | None = None, ignore_ex
             if ignore_extra:
                 break
             raise ValueError(f"action sequence is longer than the episode ({n} steps)")
-        if not 0 <= a < len(ACTIONS):
-            raise ValueError(f"action {a} at step {n} is not one of 0..{len(ACTIONS) - 1}")
+        if not 0 <= a < mdp.N_ACTIONS:
+            raise ValueError(f"action {a} at step {n} is not one of 0..{mdp.N_ACTIONS - 1}")
         a_exec, o = safety.shield(p, b, a)
         total += float(world.step_data[p, a_exec])
         executed.append(a_exec)
         over.append(o)
-        p, b = int(world.lattice.neighbor[p, a_exec]), b - int(COST_HALF[a_exec])
+        p, b = mdp.step(world.lattice, p, b, a_exec)
         if p < 0:
             raise ValueError("trajectory leaves the lattice")
         cells.append(p)

@@ -1,8 +1,9 @@
 """Scenario files (docs/model.md section 2): TOML in, a validated scenario out, or one clear error line.
 
-Structure and types are checked by pydantic (strict: a string is never a number, unknown keys are
-refused); the checks that need the city (nodes inside buildings, the tallest roof) run after the city
-is loaded. Every failure is a ``ScenarioError`` whose message names the key.
+This module loads a scenario (a file, or a builtin one by name), builds its city and checks the spec
+against it (nodes inside buildings, the tallest roof); ``Scenario`` is the loaded result. The file format
+itself, checked by pydantic before the city is loaded (strict: a string is never a number, unknown keys
+are refused), is ``scenario_spec``. Every failure is a ``ScenarioError`` whose message names the key.
 """
 
 from __future__ import annotations
@@ -13,230 +14,19 @@ from dataclasses import dataclass
 from functools import cached_property
 from importlib import resources
 from pathlib import Path
-from typing import Annotated, Literal, Union
 
 import numpy as np
-from pydantic import (BaseModel, ConfigDict, Discriminator, Field, Tag, ValidationError, field_validator,
-                      model_validator)
+from pydantic import ValidationError
 
 from .channel import PathLoss, Radio, SegmentedChannel
 from .city import HEIGHT, X_MAX, X_MIN, Y_MAX, Y_MIN, City, builtin_city, generate_city, load_city
 from .errors import ScenarioError
+from .scenario_spec import (CHANNEL_MODELS, ChannelSpec, CitySpec, GeneratorSpec,  # noqa: F401 (re-exported)
+                            MapErrorsSpec, MaterialsSpec, NodeSpec, Pair, PositivePair, RayTracedChannelSpec,
+                            RayTracingSpec, SafetySpec, ScenarioSpec, SegmentSpec, ShadowingSpec, UavSpec,
+                            _first_error)
 
 BUILTIN_SCENARIOS = ("paper", "paper-raytraced", "one-anchor-nlos", "wide-tall-anchor", "round-trip", "long-mission")
-CHANNEL_MODELS = ("segmented", "raytraced")
-
-Pair = Annotated[list[float], Field(min_length=2, max_length=2)]
-PositivePair = Annotated[list[Annotated[float, Field(gt=0)]], Field(min_length=2, max_length=2)]
-
-
-class _Strict(BaseModel):
-    # allow_inf_nan=False: inf / nan (legal TOML) are refused for every number, so no check downstream
-    # can overflow (round(inf)) or silently pass (nan compares false).
-    model_config = ConfigDict(extra="forbid", strict=True, frozen=True, allow_inf_nan=False)
-
-
-class GeneratorSpec(_Strict):
-    """Procedural Manhattan city (docs/model.md section 3); every number is a parameter."""
-
-    size: PositivePair = [600.0, 800.0]
-    seed: int = Field(0, ge=0)  # numpy's default_rng refuses negative seeds
-    block: PositivePair = [80.0, 100.0]
-    street: float = Field(20.0, ge=0)
-    lots: Annotated[list[Annotated[int, Field(ge=1)]], Field(min_length=2, max_length=2)] = [2, 2]
-    height_scale: float = Field(15.0, gt=0)
-    height_range: PositivePair = [5.0, 40.0]
-    fill: float = Field(1.0, ge=0, le=1)
-
-    @field_validator("height_range")
-    @classmethod
-    def _ordered(cls, v):
-        if v[0] > v[1]:
-            raise ValueError("must be [low, high] with low <= high")  # _first_error appends (got ...)
-        return v
-
-
-class CitySpec(_Strict):
-    file: str | None = None
-    builtin: str | None = None
-    generator: GeneratorSpec | None = None
-
-    @model_validator(mode="after")
-    def _exactly_one(self):
-        given = [k for k in ("file", "builtin", "generator") if getattr(self, k) is not None]
-        if len(given) != 1:
-            raise ValueError(f"needs exactly one of file, builtin or [city.generator] (got {given or 'none'})")
-        return self
-
-
-class UavSpec(_Strict):
-    start: Pair
-    end: Pair
-    altitude: float = Field(gt=0)
-    step: float = Field(gt=0)
-    battery: float  # > 0 and a multiple of 0.5, checked below with one message for both
-    samples_per_step: int = Field(ge=1)
-
-    @field_validator("battery")
-    @classmethod
-    def _half_units(cls, v):
-        # math.remainder never overflows (round(2 * v) does for v near the float maximum).
-        if not v > 0 or abs(math.remainder(v, 0.5)) > 1e-9:
-            raise ValueError("must be a positive multiple of 0.5")  # _first_error appends (got ...)
-        return v
-
-    @model_validator(mode="after")
-    def _end_on_lattice(self):
-        steps = [(e - s) / self.step for s, e in zip(self.start, self.end)]
-        if not all(math.isfinite(k) for k in steps):
-            raise ValueError(f"step: {self.step:g} is too small for the distance from start to end")
-        if any(abs(k - round(k)) > 1e-9 for k in steps):
-            raise ValueError(f"end: (end - start)/step must be whole numbers (got {steps[0]:g}, {steps[1]:g})")
-        need = sum(abs(round(k)) for k in steps)
-        if self.battery < need:
-            raise ValueError(f"battery: {self.battery:g} is below the shortest path from start to end ({need} moves)")
-        return self
-
-
-class SegmentSpec(_Strict):
-    alpha: float = Field(gt=0)
-    beta_db: float
-    sigma_db: float = Field(gt=0)
-
-
-class ChannelSpec(_Strict):
-    # model is left out of dumps, so the measurement-log fingerprint of a segmented scenario is unchanged
-    model: Literal["segmented"] = Field("segmented", exclude=True)
-    tx_power_dbm: float
-    noise_dbm: float
-    node_height: float = Field(0.0, ge=0)
-    los: SegmentSpec
-    nlos: SegmentSpec
-
-    @model_validator(mode="before")
-    @classmethod
-    def _no_raytracing(cls, data):
-        if isinstance(data, dict) and "raytracing" in data:
-            raise ValueError('raytracing: needs [channel] model = "raytraced"')
-        return data
-
-
-class ShadowingSpec(_Strict):
-    """A LoS class of the ray-traced channel: only its shadowing spread, the mean gain is ray-traced."""
-
-    sigma_db: float = Field(gt=0)
-
-    @model_validator(mode="before")
-    @classmethod
-    def _no_path_loss(cls, data):
-        if isinstance(data, dict):
-            for key in ("alpha", "beta_db"):
-                if key in data:
-                    raise ValueError(f"{key}: a ray-traced channel has no alpha or beta_db (give only sigma_db)")
-        return data
-
-
-class MaterialsSpec(_Strict):
-    buildings: str = "concrete"  # ITU-R P.2040 names, as in Sionna RT (raytracing.ITU_MATERIALS)
-    ground: str = "medium_dry_ground"
-
-
-class RayTracingSpec(_Strict):
-    """[channel.raytracing]: how the true mean gains are ray-traced (meaning: raytracing.py)."""
-
-    frequency_ghz: float = Field(2.4, gt=0)
-    max_depth: int = Field(3, ge=0, le=8)  # interactions per ray (reflections, transmissions)
-    ground: bool = True
-    diffraction: bool = True  # first-order diffraction at building edges
-    refraction: bool = False  # transmission through walls
-    samples: int = Field(4_000_000, ge=1_000, le=1_000_000_000)  # rays per node
-    seed: int = Field(0, ge=0, le=2**31 - 1)
-    cell_size: float | None = Field(None, gt=0)  # metres; default uav.step / uav.samples_per_step
-    smoothing_m: float = Field(5.0, ge=0)  # sd of the Gaussian window over the radio map
-    wall_thickness: float = Field(0.2, gt=0)  # metres
-    floor_db: float = -150.0  # gain of a link with no ray at all
-    materials: MaterialsSpec = MaterialsSpec()
-
-    def cell(self, uav: UavSpec) -> float:
-        """Radio-map cell side: ``cell_size``, or the spacing of the sample points."""
-        return self.cell_size or uav.step / uav.samples_per_step
-
-    @model_validator(mode="after")
-    def _materials_at_frequency(self):
-        from .raytracing import material_problem
-
-        for key in ("buildings", "ground") if self.ground else ("buildings",):
-            problem = material_problem(getattr(self.materials, key), self.frequency_ghz)
-            if problem:
-                raise ValueError(f"materials.{key}: {problem}")
-        return self
-
-
-class RayTracedChannelSpec(_Strict):
-    model: Literal["raytraced"]
-    tx_power_dbm: float
-    noise_dbm: float
-    node_height: float = Field(0.0, ge=0)
-    los: ShadowingSpec
-    nlos: ShadowingSpec
-    raytracing: RayTracingSpec = RayTracingSpec()
-
-    @model_validator(mode="after")
-    def _above_ground(self):
-        if self.raytracing.ground and not self.node_height > 0:
-            raise ValueError(f"node_height: must be > 0 with a ground plane (channel.raytracing.ground = true) "
-                             f"(got {self.node_height:g})")
-        return self
-
-
-def _channel_model(value) -> str:
-    if isinstance(value, dict):
-        return value.get("model", "segmented")
-    return getattr(value, "model", "segmented")
-
-
-class MapErrorsSpec(_Strict):
-    """[map_errors]: how the 3D map the UAV knows differs from the true city (meaning: map_errors.py)."""
-
-    height_sd: float = Field(0.0, ge=0)  # metres of Gaussian noise on each building's height
-    missing: float = Field(0.0, ge=0, le=1)  # fraction of the true buildings absent from the map
-    added: float = Field(0.0, ge=0, le=1)  # phantom buildings, as a fraction of the true count
-    seed: int = Field(0, ge=0)
-
-
-class NodeSpec(_Strict):
-    position: Pair
-    known: bool = False
-    name: str | None = None
-
-
-class SafetySpec(_Strict):
-    penalty: float = Field(1.0, gt=0)  # lambda of eq. 10, subtracted when the controller overrides
-
-
-class ScenarioSpec(_Strict):
-    city: CitySpec
-    uav: UavSpec
-    channel: Annotated[Union[Annotated[ChannelSpec, Tag("segmented")],
-                             Annotated[RayTracedChannelSpec, Tag("raytraced")]], Discriminator(_channel_model)]
-    nodes: Annotated[list[NodeSpec], Field(min_length=1)]
-    safety: SafetySpec = SafetySpec()
-    map_errors: MapErrorsSpec | None = None
-
-    @model_validator(mode="before")
-    @classmethod
-    def _known_model(cls, data):
-        ch = data.get("channel") if isinstance(data, dict) else None
-        if isinstance(ch, dict) and "model" in ch and ch["model"] not in CHANNEL_MODELS:
-            raise ValueError(f"channel.model: must be \"segmented\" or \"raytraced\" (got {_got(ch['model'])})")
-        return data
-
-    @field_validator("nodes")
-    @classmethod
-    def _one_anchor(cls, v):
-        if not any(n.known for n in v):
-            raise ValueError("needs at least one anchor (a node with known = true)")
-        return v
 
 
 @dataclass(frozen=True, eq=False)
@@ -325,59 +115,6 @@ class Scenario:
         from .world import World
 
         return World.from_scenario(self, channel=self.true_channel(cache) if cache is not None else None)
-
-
-def _format_loc(loc: tuple) -> str:
-    out = ""
-    for part in loc:
-        if isinstance(part, int):
-            out += f"[{part}]"
-        else:
-            out += ("." if out else "") + str(part)
-    return out
-
-
-def _got(value: object, limit: int = 80) -> str:
-    text = repr(value)
-    return text if len(text) <= limit else text[: limit - 3] + "..."
-
-
-def _first_error(exc: ValidationError) -> str:
-    err = exc.errors()[0]
-    parts = tuple(err["loc"])
-    if len(parts) > 1 and parts[0] == "channel" and parts[1] in CHANNEL_MODELS:
-        parts = parts[:1] + parts[2:]  # the union's tag is not a key of the file
-    loc = _format_loc(tuple(p for p in parts if not str(p).startswith("function-")))
-    kind, ctx, value = err["type"], err.get("ctx") or {}, err.get("input")
-    msg = err["msg"]
-    if msg.startswith("Value error, "):
-        msg = msg.removeprefix("Value error, ")
-    elif msg.startswith("Input should be "):
-        msg = "must be " + msg.removeprefix("Input should be ")
-    if kind == "extra_forbidden":
-        msg = "unknown key"
-    elif kind == "missing":
-        msg = "missing key"
-    elif kind in ("model_type", "model_attributes_type", "dict_type"):
-        msg = f"must be a table (got {_got(value)})"
-    elif kind in ("too_short", "too_long"):
-        n = len(value) if hasattr(value, "__len__") else ctx.get("actual_length")
-        if kind == "too_short":
-            want = ctx.get("min_length")
-            msg = f"must have at least {want} item{'s' if want != 1 else ''} (got {n})"
-        else:
-            msg = f"must have at most {ctx.get('max_length')} items (got {n})"
-    elif kind.endswith("_type") and isinstance(value, dict):
-        msg += " (got a table)"
-    elif "input" in err and not isinstance(value, dict):
-        # A list of tables (the nodes) would only repeat the file; anything else is short and useful.
-        if not (isinstance(value, list) and any(isinstance(v, dict) for v in value)):
-            msg += f" (got {_got(value)})"
-    # Model-level checks name their own key inside the message ("end: ...", "battery: ...").
-    if ":" in msg.split(" ")[0]:
-        key, _, msg = msg.partition(": ")
-        loc = f"{loc}.{key}" if loc else key
-    return f"{loc}: {msg}" if loc else msg
 
 
 def _one_line(text: str) -> str:

@@ -8,9 +8,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from . import mdp
 from .channel import rate_from_snr_db
+from .mdp import HOVER
+from .mdp import observation as obs_of  # noqa: F401  (tests/test_map_dqn.py imports it from here)
 from .safety import SafetyController
-from .world import COST_HALF, HOVER, World
+from .world import World
 
 
 class VectorHarvest:
@@ -23,9 +26,7 @@ class VectorHarvest:
         self.safety = SafetyController(world.lattice, world.battery_half, penalty)
         self.reward = reward
         self.rng = rng if rng is not None else np.random.default_rng()
-        lx, ly = world.city.size
-        pos = world.lattice.positions
-        self._obs_xy = np.column_stack([pos[:, 0] / lx, pos[:, 1] / ly]).astype(np.float32)
+        self._obs_xy = mdp.position_obs(world.lattice.positions, world.city.size)
         self.p = np.full(self.n, world.lattice.start_index)
         self.b = np.full(self.n, world.battery_half)
 
@@ -40,7 +41,7 @@ class VectorHarvest:
 
     def obs_at(self, p, b) -> np.ndarray:
         """The observations of lattice indices ``p`` and half-unit batteries ``b``."""
-        return obs_of(self._obs_xy, p, b, self.world.battery_half)
+        return mdp.observation(self._obs_xy, p, b, self.world.battery_half)
 
     def safe_mask(self) -> np.ndarray:
         return self.safety.safe[self.p, self.b]
@@ -63,8 +64,8 @@ class VectorHarvest:
             g = w.mean_gain_db[idx] + w.sigma_db[idx] * self.rng.standard_normal(idx.shape + (w.n_nodes,))
             data = rate_from_snr_db(w.radio.snr_db(g)).mean(axis=(1, 2))
         reward = np.where(act, data - self.safety.penalty * ~ok, 0.0)
-        self.p = self.world.lattice.neighbor[self.p, a_exec]
-        self.b = self.b - np.where(act, COST_HALF[a_exec], 0)
+        p, b = mdp.step(self.world.lattice, self.p, self.b, a_exec)
+        self.p, self.b = p, np.where(act, b, self.b)  # inactive episodes hover in place at no cost
         return self.obs(), reward, self.b == 0, a_exec, ~ok
 
 
@@ -86,12 +87,3 @@ class VectorHarvest:
                      / lat.step).astype(int)
         b = np.rint(obs[:, 2].astype(np.float64) * self.world.battery_half).astype(int)
         return lat.index_ij(ij[:, 0], ij[:, 1]), b
-
-
-def obs_of(obs_xy: np.ndarray, p, b, battery_half: int) -> np.ndarray:
-    """The environment's observation [x / Lx, y / Ly, b / b_max] for lattice indices and half-unit batteries."""
-    p, b = np.asarray(p), np.asarray(b)
-    out = np.empty(p.shape + (3,), dtype=np.float32)
-    out[..., :2] = obs_xy[p]
-    out[..., 2] = b / battery_half
-    return out

@@ -15,12 +15,8 @@ import numpy as np
 
 from .channel import Channel, PositionalChannel, Radio, expected_rate, link_geometry, rate_from_snr_db
 from .city import City
-
-# Actions in the order of docs/model.md section 6: 0 hover, 1 right, 2 left, 3 up, 4 down.
-ACTIONS = np.array([[0, 0], [1, 0], [-1, 0], [0, 1], [0, -1]], dtype=int)
-ACTION_NAMES = ("hover", "right", "left", "up", "down")
-HOVER = 0
-COST_HALF = np.array([1, 2, 2, 2, 2], dtype=int)  # battery cost in half units (hover 0.5, move 1)
+# The actions live in mdp; ACTION_NAMES, COST_HALF and HOVER are re-exported for modules importing them from here.
+from .mdp import ACTION_NAMES, ACTIONS, COST_HALF, HOVER  # noqa: F401
 
 _TOL = 1e-9
 

@@ -1,1 +1,2 @@
-"""Agents: DQN (paper section III), the model-aided Algorithm 1, baselines, and model-aided planning."""
+"""Agents: DQN (paper section III), the model-aided Algorithm 1 (``algorithm1``), the baselines
+(``baselines``), model-aided planning (``planning``), and the one list of them (``registry``)."""

@@ -51,13 +51,13 @@ def read_checkpoint(path) -> dict:
         old = _pickled_version(path)
         why = (f"version {old}, from an older skyharvest that pickled objects" if old is not None
                else f"not a data-only checkpoint ({type(exc).__name__})")
-        raise SkyharvestError(f"{path}: refused, {why}; nothing in it was run. Remove it, or use another --out, "
+        raise SkyharvestError(f"{path}: refused, {why}; nothing in it was run. Remove it, or use another `out`, "
                               "to start the run again") from None
     if not isinstance(raw, dict) or raw.get("format") != CHECKPOINT_FORMAT:
         raise SkyharvestError(f"{path}: not a skyharvest run checkpoint")
     if raw.get("version") != CHECKPOINT_VERSION:
         raise SkyharvestError(f"{path}: checkpoint version {str(raw.get('version'))[:20]} "
-                              f"(this skyharvest reads version {CHECKPOINT_VERSION}); use another --out")
+                              f"(this skyharvest reads version {CHECKPOINT_VERSION}); use another `out`")
     return from_data(raw)
 
 
@@ -66,7 +66,7 @@ def load_checkpoint(path, runner, ctx, result, method, seed, total, cfg):
     want = {"method": method, "seed": seed, "scenario": scenario_key(ctx.scenario), "config": cfg.to_dict()}
     for k, v in want.items():
         if json.dumps(state.get(k), sort_keys=True, default=str) != json.dumps(v, sort_keys=True, default=str):
-            raise SkyharvestError(f"{path}: checkpoint was made with another {k}; use another --out")
+            raise SkyharvestError(f"{path}: checkpoint was made with another {k}; use another `out`")
     done = state.get("done")
     if isinstance(done, bool) or not isinstance(done, int) or done < 0:
         raise SkyharvestError(f"{path}: corrupt checkpoint (done = {str(done)[:20]})")

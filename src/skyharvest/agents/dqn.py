@@ -11,12 +11,13 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from .config import DQNConfig
+from ..mdp import N_ACTIONS
+from ..settings import DQNConfig
 from .networks import QNetwork
 
 
 class DQNAgent:
-    def __init__(self, obs_dim: int, cfg: DQNConfig, seed: int, n_actions: int = 5, network=None):
+    def __init__(self, obs_dim: int, cfg: DQNConfig, seed: int, n_actions: int = N_ACTIONS, network=None):
         """``network()`` builds the Q-network (default: the paper's MLP on ``obs_dim`` inputs)."""
         self.cfg = cfg
         self.n_actions = n_actions

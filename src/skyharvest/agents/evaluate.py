@@ -4,12 +4,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numpy as np
-
+from .. import mdp
 from ..planner import fly
 from ..safety import SafetyController
-from ..vector_env import obs_of
-from ..world import COST_HALF, World
+from ..world import World
 
 
 @dataclass(frozen=True)
@@ -21,16 +19,14 @@ class Evaluation:
 
 def greedy_rollout(policy, world: World, safety: SafetyController, observe=None) -> list[int]:
     """Actions chosen by a deterministic policy(obs) -> action from the start until the battery is empty."""
-    lx, ly = world.city.size
-    pos = world.lattice.positions
-    obs_xy = np.column_stack([pos[:, 0] / lx, pos[:, 1] / ly]).astype(np.float32)
+    obs_xy = mdp.position_obs(world.lattice.positions, world.city.size)
     p, b, chosen = world.lattice.start_index, world.battery_half, []
     while b > 0:
-        o = obs_of(obs_xy, p, b, world.battery_half) if observe is None else observe(p, b)
+        o = mdp.observation(obs_xy, p, b, world.battery_half) if observe is None else observe(p, b)
         a = int(policy(o[None])[0])
         chosen.append(a)
         a_exec, _ = safety.shield(p, b, a)
-        p, b = int(world.lattice.neighbor[p, a_exec]), b - int(COST_HALF[a_exec])
+        p, b = mdp.step(world.lattice, p, b, a_exec)
     return chosen
 
 

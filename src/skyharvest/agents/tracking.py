@@ -25,11 +25,11 @@ class RunTracker:
         self.writer = None
         if tensorboard:
             if out is None:
-                raise SkyharvestError("--tensorboard needs --out (the scalars go to OUT/tb)")
+                raise SkyharvestError("`tensorboard=True` needs `out` (the scalars go to OUT/tb)")
             try:
                 from torch.utils.tensorboard import SummaryWriter
             except ImportError:
-                raise SkyharvestError("--tensorboard needs tensorboard: pip install 'skyharvest[tensorboard]'") from None
+                raise SkyharvestError("`tensorboard=True` needs tensorboard: pip install 'skyharvest[tensorboard]'") from None
             self.writer = SummaryWriter(str(out / "tb"), purge_step=first_episode)
 
     def _earlier_rows(self, first_episode: int) -> list[str]:

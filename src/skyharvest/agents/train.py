@@ -1,9 +1,10 @@
 """Training runs: one method, one seed, E real episodes, scored after every real episode.
 
-The methods live in ``methods``; this module runs one of them: after each real episode it scores the
-method's greedy flight (docs/model.md section 8), logs the episode (``tracking``) and checkpoints the run
-atomically (``checkpoint``: networks, optimiser, buffers, measurement log, every RNG), so a killed run
-resumed with ``resume=True`` ends exactly where an unbroken one does. Only real episodes count as samples.
+The methods are listed in ``registry``; this module runs one of them (a ``context.Method``): after each
+real episode it scores the method's greedy flight (docs/model.md section 8), logs the episode
+(``tracking``) and checkpoints the run atomically (``checkpoint``: networks, optimiser, buffers,
+measurement log, every RNG), so a killed run resumed with ``resume=True`` ends exactly where an unbroken
+one does. Only real episodes count as samples.
 """
 
 from __future__ import annotations
@@ -17,9 +18,12 @@ import torch
 from .._io import atomic_write_json
 from ..errors import SkyharvestError
 from .checkpoint import CHECKPOINT, load_checkpoint, save_checkpoint
-from .config import TrainConfig
+from ..settings import TrainConfig
 from .evaluate import evaluate_actions, real_episodes_to
-from .methods import METHODS, RunContext, StandardDQN, make_method  # noqa: F401 (re-exported)
+from . import registry
+from .baselines import StandardDQN  # noqa: F401 (re-exported)
+from .context import Method, RunContext
+from .registry import METHODS, make_method  # noqa: F401 (re-exported)
 from .tracking import RunTracker
 
 RESULT = "result.json"
@@ -72,11 +76,10 @@ def train(scenario, method: str, seed: int, real_episodes: int, cfg: TrainConfig
         cfg.validate()
     except ValueError as exc:
         raise SkyharvestError(f"training settings: {exc}") from None
-    if method not in METHODS:
-        raise SkyharvestError(f"unknown method {method!r} (choose from {', '.join(METHODS)})")
+    spec = registry.spec(method)  # refuses an unknown method
     if real_episodes < 1:
-        raise SkyharvestError(f"--real-episodes must be >= 1 (got {real_episodes})")
-    prior = _prior_log(measurements, scenario, method)
+        raise SkyharvestError(f"`real_episodes` must be >= 1 (got {real_episodes})")
+    prior = _prior_log(measurements, scenario, spec)
     out = Path(out) if out is not None else None
     ckpt_path = out / CHECKPOINT if out else None
     if out is not None:
@@ -84,7 +87,7 @@ def train(scenario, method: str, seed: int, real_episodes: int, cfg: TrainConfig
     torch.set_num_threads(cfg.torch_threads)
     t_start = time.perf_counter()
     ctx = RunContext(scenario, seed, cfg, prior=prior)
-    runner = make_method(method, ctx)
+    runner: Method = spec.build(ctx)
     result = RunResult(method, seed, ctx.optimum, scenario=scenario.source, config=cfg.to_dict())
     if prior is not None:
         result.prior_measurements = {"rows": len(prior), "flights": prior.n_flights, "sha256": prior.digest()}
@@ -98,7 +101,7 @@ def train(scenario, method: str, seed: int, real_episodes: int, cfg: TrainConfig
         ev = evaluate_actions(ctx.world, ctx.safety, runner.evaluation_actions(), ctx.optimum)
         result.localization_error_m = runner.localization_error()
         result.estimated_positions = runner.estimated_positions()
-        extra = runner.episode_info() if hasattr(runner, "episode_info") else {}
+        extra = runner.episode_info()
         result.curve.append({"real_episodes": e, "score": ev.score, "expected_data": ev.expected_data,
                              "actions": ev.actions, "localization_error_m": result.localization_error_m, **extra})
         result.seconds = elapsed0 + time.perf_counter() - t_start
@@ -120,18 +123,19 @@ def train(scenario, method: str, seed: int, real_episodes: int, cfg: TrainConfig
     result.seconds = elapsed0 if finished_before else elapsed0 + time.perf_counter() - t_start
     if out is not None and len(result.curve) == real_episodes and not (finished_before and (out / RESULT).exists()):
         atomic_write_json(out / RESULT, result.to_json(), overwrite=True)
-        runner_final = getattr(runner, "learned_world", None)
-        if runner_final is not None:
-            runner.log.save(out / "measurements.npz", overwrite=True)
+        log = runner.measurement_log()
+        if log is not None:
+            log.save(out / "measurements.npz", overwrite=True)
     return result
 
 
-def _prior_log(measurements, scenario, method: str):
-    """The prior campaign as a log of ``scenario`` (None without one); only model-aided methods learn."""
+def _prior_log(measurements, scenario, spec: registry.MethodSpec):
+    """The prior campaign as a log of ``scenario`` (None without one); only methods that learn a world take one."""
     if measurements is None:
         return None
-    if method not in ("model-aided", "model-aided-dp"):
-        raise SkyharvestError(f"--measurements: method {method} learns no world; use model-aided or model-aided-dp")
+    if not spec.learns_world:
+        learners = " or ".join(s.name for s in registry.specs() if s.learns_world)
+        raise SkyharvestError(f"`measurements`: method {spec.name} learns no world; use {learners}")
     from ..learn.log import MeasurementLog
 
     if isinstance(measurements, MeasurementLog):
@@ -140,19 +144,19 @@ def _prior_log(measurements, scenario, method: str):
     else:
         from ..learn.campaign import read_campaign
 
-        log = read_campaign(measurements, scenario, option="--measurements")
+        log = read_campaign(measurements, scenario, option="`measurements`")
     if len(log) == 0:
-        raise SkyharvestError("--measurements: the campaign holds no measurement")
+        raise SkyharvestError("`measurements`: the campaign holds no measurement")
     return log
 
 
 def _check_out_dir(out: Path, resume: bool) -> None:
     if (out / RESULT).exists() and not resume:
-        raise SkyharvestError(f"--out {out}: holds a finished run ({RESULT}); choose another --out")
+        raise SkyharvestError(f"`out` {out}: holds a finished run ({RESULT}); choose another `out`")
     if (out / CHECKPOINT).exists() and not resume:
-        raise SkyharvestError(f"--out {out}: holds a checkpoint; pass --resume to continue it")
+        raise SkyharvestError(f"`out` {out}: holds a checkpoint; pass `resume=True` to continue it")
     if out.exists() and not out.is_dir():
-        raise SkyharvestError(f"--out {out}: is not a directory")
+        raise SkyharvestError(f"`out` {out}: is not a directory")
     out.mkdir(parents=True, exist_ok=True)
 
 

@@ -1,45 +1,54 @@
-"""The same runs as Ray tasks, on an existing cluster (``ray.init(address=...)``) or a local one.
+"""The runs as Ray tasks, on an existing cluster (``ray.init(address=...)``) or a local one.
 
 Ray is an optional extra (``pip install .[ray]``). Every worker must see the sweep directory at the same
 path (a shared filesystem on a cluster), since each run writes its own result file there.
+
+A peer of ``backends.LocalBackend`` (same ``label`` / ``map`` call); it imports only ``run``, never the sweep.
 """
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 
 from ..errors import SkyharvestError
-from .sweep import RunSpec, run_one
+from .run import RunSpec, run_one
 
 
-def run_ray(todo: list[RunSpec], out: Path, cfg: dict, jobs: int, address: str | None, progress: bool,
-            tensorboard: bool = False):
-    try:
-        import ray
-    except ImportError:
-        raise SkyharvestError("--backend ray needs ray: pip install 'skyharvest[ray]'") from None
-    from tqdm import tqdm
+class RayBackend:
+    """``jobs`` CPUs of a local Ray started for the sweep (and shut down after it), or the cluster at
+    ``address``; a Ray already initialised in this process is used as it is, and left running."""
 
-    started_here = not ray.is_initialized()
-    if started_here:
-        kwargs = {"address": address} if address else {"num_cpus": jobs, "include_dashboard": False}
+    label = "sweep (ray)"
+
+    def __init__(self, jobs: int = 1, address: str | None = None):
         try:
-            ray.init(log_to_driver=False, **kwargs)
-        except (ConnectionError, RuntimeError, ValueError) as exc:
-            raise SkyharvestError(f"--ray-address {address}: cannot connect to Ray ({exc})") from None
-    task = ray.remote(num_cpus=1)(run_one)
-    pending = [task.remote(r, str(Path(out).resolve()), cfg, tensorboard) for r in todo]
-    results = []
-    bar = tqdm(total=len(pending), desc="sweep (ray)", unit="run", disable=not progress)
-    try:
-        while pending:
-            done, pending = ray.wait(pending, num_returns=1)
-            res = ray.get(done[0])
-            results.append(res)
-            bar.set_postfix_str(f"{res['run_id']}: {res['status']}")
-            bar.update(1)
-    finally:
-        bar.close()
+            import ray  # noqa: F401 - refused here, before any run starts
+        except ImportError:
+            raise SkyharvestError("backend 'ray' needs ray: pip install 'skyharvest[ray]'") from None
+        if jobs < 1:
+            raise SkyharvestError(f"`jobs` must be >= 1 (got {jobs})")
+        self.jobs, self.address = jobs, address
+
+    def map(self, specs: Iterable[RunSpec], out_dir: str, config: dict,
+            tensorboard: bool = False) -> Iterator[dict]:
+        import ray
+
+        started_here = not ray.is_initialized()
         if started_here:
-            ray.shutdown()
-    return results
+            kwargs = {"address": self.address} if self.address else {"num_cpus": self.jobs,
+                                                                      "include_dashboard": False}
+            try:
+                ray.init(log_to_driver=False, **kwargs)
+            except (ConnectionError, RuntimeError, ValueError) as exc:
+                where = f"`ray_address` {self.address}" if self.address else "local Ray"
+                raise SkyharvestError(f"{where}: cannot connect to Ray ({exc})") from None
+        try:
+            task = ray.remote(num_cpus=1)(run_one)
+            pending = [task.remote(spec, str(Path(out_dir).resolve()), config, tensorboard) for spec in specs]
+            while pending:
+                done, pending = ray.wait(pending, num_returns=1)
+                yield ray.get(done[0])
+        finally:
+            if started_here:
+                ray.shutdown()

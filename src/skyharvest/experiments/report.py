@@ -12,21 +12,14 @@ from pathlib import Path
 import numpy as np
 
 from .._io import atomic_write_text, read_json_object
+from ..agents import registry
 from ..errors import SkyharvestError
 
-# The baselines say what they are: "paper's baseline" is the comparison as the paper makes it (its
-# standard DQN on the raw state; its map-based DQN after Bayerlein et al. 2020), "strong baseline" is ours.
-METHOD_LABELS = {
-    "model-aided": "model-aided DQN (Alg. 1)",
-    "model-aided-dp": "model-aided planning (DP on learned world)",
-    "map-dqn": "map-based DQN, Bayerlein et al. 2020 (perfect knowledge; paper's baseline)",
-    "map-dqn-mlp": "map-based DQN, radio-map crops + MLP (ablation)",
-    "dqn": "standard DQN, one-hot state (strong baseline)",
-    "dqn-raw": "standard DQN, raw state (paper's baseline)",
-}
-METHOD_COLORS = {"model-aided": "tab:red", "model-aided-dp": "tab:purple", "dqn": "tab:blue", "map-dqn": "tab:green",
-                 "dqn-raw": "tab:cyan", "map-dqn-mlp": "tab:olive"}
-METHOD_ORDER = ["model-aided", "model-aided-dp", "map-dqn", "map-dqn-mlp", "dqn", "dqn-raw"]
+
+def _order(methods) -> list[str]:
+    """The registry's order, then the methods it does not know (runs of a method since removed) by name."""
+    known = [m for m in registry.names() if m in methods]
+    return known + sorted(set(methods) - set(known))
 
 
 def load_runs(sweep_dir: str | Path) -> list[dict]:
@@ -68,7 +61,8 @@ def summary_frame(runs: list[dict]):
     import pandas as pd
 
     rows = []
-    key = lambda r: (r["scenario_arg"], METHOD_ORDER.index(r["method"]) if r["method"] in METHOD_ORDER else 99)  # noqa: E731
+    order = registry.names()
+    key = lambda r: (r["scenario_arg"], order.index(r["method"]) if r["method"] in order else 99)  # noqa: E731
     groups: dict[tuple, list[dict]] = {}
     for r in sorted(runs, key=key):
         groups.setdefault((r["scenario_arg"], r["method"]), []).append(r)
@@ -114,7 +108,7 @@ def markdown_table(summary) -> str:
     for r in summary.to_dict("records"):
         iqr = f" [{fmt(r['to95_q25'])}–{fmt(r['to95_q75'])}]" if np.isfinite(r["to95_q25"]) else ""
         lines.append(
-            f"| {r['scenario']} | {METHOD_LABELS.get(r['method'], r['method'])} | {r['runs']} | "
+            f"| {r['scenario']} | {registry.label(r['method'])} | {r['runs']} | "
             f"{fmt(r['to95_median'])}{iqr} | {r['reached_95']}/{r['runs']} | "
             f"{r['final_score_median']:.3f} [{r['final_score_q25']:.3f}–{r['final_score_q75']:.3f}] | "
             f"{fmt(r['final_localization_error_median_m'], 2)} | {fmt(r['seconds_median'], 1)} |")
@@ -132,14 +126,13 @@ def figure_curves(curves, scenario: str):
     opt = float(df["optimum"].iloc[0])
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.6))
     for ax, col, scale in ((axes[0], "score", 1.0), (axes[1], "expected_data", 1.0)):
-        for method in [m for m in METHOD_ORDER if m in set(df["method"])] + \
-                      sorted(set(df["method"]) - set(METHOD_ORDER)):
+        for method in _order(set(df["method"])):
             g = df[df["method"] == method].groupby("real_episodes")[col]
             x = np.array(sorted(g.groups))
             med, q1, q3 = g.median().loc[x], g.quantile(0.25).loc[x], g.quantile(0.75).loc[x]
-            c = METHOD_COLORS.get(method)
+            c = registry.color(method)
             n = df[df["method"] == method]["seed"].nunique()
-            ax.plot(x, med * scale, color=c, lw=2, label=f"{METHOD_LABELS.get(method, method)} (n={n})")
+            ax.plot(x, med * scale, color=c, lw=2, label=f"{registry.label(method)} (n={n})")
             ax.fill_between(x, q1 * scale, q3 * scale, color=c, alpha=0.2, lw=0)
         ref = 1.0 if col == "score" else opt
         ax.axhline(ref, color="k", ls="--", lw=1.2, label="optimum (DP)")
@@ -163,17 +156,17 @@ def figure_localization(curves, scenario: str):
 
     df = curves[(curves["scenario"] == scenario) & curves["localization_error_median_m"].notna()]
     fig, ax = plt.subplots(figsize=(6.5, 4.2))
-    for method in sorted(set(df["method"])):
+    for method in _order(set(df["method"])):
         g = df[df["method"] == method].groupby("real_episodes")
         x = np.array(sorted(g.groups))
         med = g["localization_error_median_m"].median().loc[x]
         q1 = g["localization_error_median_m"].quantile(0.25).loc[x]
         q3 = g["localization_error_median_m"].quantile(0.75).loc[x]
         worst = g["localization_error_max_m"].max().loc[x]
-        c = METHOD_COLORS.get(method)
-        ax.plot(x, med, color=c, lw=2, label=f"{METHOD_LABELS.get(method, method)}: median over nodes")
+        c = registry.color(method)
+        ax.plot(x, med, color=c, lw=2, label=f"{registry.label(method)}: median over nodes")
         ax.fill_between(x, q1, q3, color=c, alpha=0.2, lw=0)
-        ax.plot(x, worst, color=c, lw=1, ls="--", label=f"{METHOD_LABELS.get(method, method)}: worst node")
+        ax.plot(x, worst, color=c, lw=1, ls="--", label=f"{registry.label(method)}: worst node")
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xlabel("real-world episodes")
@@ -196,7 +189,7 @@ def figure_trajectory(run: dict):
     traj = trajectory_of(world, actions)
     est = np.array(run["estimated_positions"]) if run.get("estimated_positions") else None
     c = run["curve"][-1]
-    title = (f"{METHOD_LABELS.get(run['method'], run['method'])}, seed {run['seed']}: after "
+    title = (f"{registry.label(run['method'])}, seed {run['seed']}: after "
              f"{c['real_episodes']} real episodes, score {c['score']:.3f}")
     return world_figure(world, traj, estimates=est, title=title)
 

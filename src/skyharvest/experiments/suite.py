@@ -49,7 +49,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .._io import atomic_write
+from .._io import atomic_write, toml_value
 from ..city import HEIGHT, X_MAX, X_MIN, Y_MAX, Y_MIN, City, builtin_city, generate_city
 from ..errors import SkyharvestError
 from ..scenario import _inside_union, scenario_from_dict
@@ -274,31 +274,15 @@ def draw_scenario(seed: int, index: int) -> SuiteScenario:
     return SuiteScenario(seed, index, toml, city_json, params, tuple(tags))
 
 
-def _value(v) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, str):
-        return json.dumps(v)  # a TOML basic string is a JSON string for these plain names
-    if isinstance(v, int):
-        return str(v)
-    if isinstance(v, float):
-        return repr(v)  # shortest round-trip form, always with a '.' or an exponent: a TOML float
-    if isinstance(v, list):
-        return "[" + ", ".join(_value(x) for x in v) + "]"
-    if isinstance(v, dict):
-        return "{ " + ", ".join(f"{k} = {_value(x)}" for k, x in v.items()) + " }"
-    raise TypeError(f"no TOML form for {v!r}")  # pragma: no cover
-
-
 def _to_toml(raw: dict) -> str:
     lines = []
     for section in ("city", "uav", "channel"):
         lines.append(f"[{section}]")
-        lines += [f"{k} = {_value(v)}" for k, v in raw[section].items()]
+        lines += [f"{k} = {toml_value(v)}" for k, v in raw[section].items()]
         lines.append("")
     for node in raw["nodes"]:
         lines.append("[[nodes]]")
-        lines += [f"{k} = {_value(v)}" for k, v in node.items()]
+        lines += [f"{k} = {toml_value(v)}" for k, v in node.items()]
     return "\n".join(lines) + "\n"
 
 
@@ -320,18 +304,18 @@ def write_suite(out: str | Path, n: int, seed: int, force: bool = False) -> list
     if isinstance(n, bool) or not isinstance(n, int) or n < 1:
         raise SkyharvestError(f"--n: must be a whole number >= 1 (got {n!r})")
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise SkyharvestError(f"--seed: must be a whole number >= 0 (got {seed!r})")
+        raise SkyharvestError(f"`seed`: must be a whole number >= 0 (got {seed!r})")
     out = Path(out)
     if out.exists() and not out.is_dir():
-        raise SkyharvestError(f"--out {out}: exists and is not a directory")
+        raise SkyharvestError(f"`out` {out}: exists and is not a directory")
     suite = generate_suite(n, seed)
     files = {name: text for s in suite for name, text in s.files.items()}
     files[MANIFEST] = json.dumps(manifest(suite, seed), indent=1) + "\n"
     if not force:
         taken = [name for name in files if (out / name).exists()]
         if taken:
-            raise SkyharvestError(f"--out {out}: {len(taken)} of the suite's {len(files)} files already exist "
-                                  f"(first: {out / taken[0]}); refusing to overwrite (pass --force)")
+            raise SkyharvestError(f"`out` {out}: {len(taken)} of the suite's {len(files)} files already exist "
+                                  f"(first: {out / taken[0]}); refusing to overwrite (pass `force=True`)")
     for name, text in files.items():
         atomic_write(out / name, partial(_write_readable, text=text), overwrite=force)
     return suite

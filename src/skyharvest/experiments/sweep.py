@@ -9,41 +9,40 @@ Layout of a sweep directory::
 
 Re-running the same command skips finished runs and redoes only missing or failed ones; a SIGKILL loses
 at most the episodes in flight since their last checkpoint.
+
+One run is ``run.RunSpec`` / ``run.run_one`` (re-exported here); where the runs execute is a backend
+(``backends``: local or Ray), and this module's one progress loop (``run_all``) consumes any of them.
+Errors name the parameters (``real_episodes``, ``jobs``, ...), not command-line flags.
 """
 
 from __future__ import annotations
 
 import json
-import os
 import time
-import traceback
-from dataclasses import dataclass
 from pathlib import Path
 
 from .._io import atomic_write_json, read_json_object
 from ..errors import SkyharvestError
+from .backends import BACKENDS, Backend, make_backend
+from .run import RunSpec, run_one  # noqa: F401 - run_one re-exported: callers import both from here
 
 MANIFEST = "manifest.json"
 MANIFEST_VERSION = 1
 
 
-@dataclass(frozen=True)
-class RunSpec:
-    scenario: str  # as given on the command line (a path or a builtin name)
-    method: str
-    seed: int
-    real_episodes: int
-
-    @property
-    def run_id(self) -> str:
-        stem = Path(self.scenario).stem if self.scenario.endswith(".toml") else self.scenario
-        return f"{stem}__{self.method}__seed{self.seed}"
-
-
-def parse_real_episodes(text: str, methods: list[str]) -> dict[str, int]:
-    """'20' for every method, or 'model-aided=20,dqn=400' per method (the others need a default)."""
+def parse_real_episodes(text, methods: list[str]) -> dict[str, int]:
+    """Real episodes per method: a mapping {method: n}, a number for every method, or the text '20' /
+    'model-aided=20,dqn=400' (per method; the others need a default)."""
     out: dict[str, int] = {}
     default = None
+    if isinstance(text, dict):
+        for name, n in text.items():
+            if isinstance(n, bool) or not isinstance(n, int):
+                raise SkyharvestError(f"`real_episodes`: {name}: {n!r} is not a whole number")
+            if n < 1:
+                raise SkyharvestError(f"`real_episodes`: must be >= 1 (got {n})")
+            out[str(name)] = n
+        text = ""
     for part in str(text).split(","):
         part = part.strip()
         if not part:
@@ -52,20 +51,20 @@ def parse_real_episodes(text: str, methods: list[str]) -> dict[str, int]:
         try:
             n = int(value if eq else name)
         except ValueError:
-            raise SkyharvestError(f"--real-episodes: {part!r} is not a whole number or METHOD=N") from None
+            raise SkyharvestError(f"`real_episodes`: {part!r} is not a whole number or METHOD=N") from None
         if n < 1:
-            raise SkyharvestError(f"--real-episodes: must be >= 1 (got {n})")
+            raise SkyharvestError(f"`real_episodes`: must be >= 1 (got {n})")
         if eq:
             out[name.strip()] = n
         else:
             default = n
     unknown = set(out) - set(methods)
     if unknown:
-        raise SkyharvestError(f"--real-episodes: {sorted(unknown)[0]!r} is not one of the sweep's methods")
+        raise SkyharvestError(f"`real_episodes`: {sorted(unknown)[0]!r} is not one of the sweep's methods")
     for m in methods:
         if m not in out:
             if default is None:
-                raise SkyharvestError(f"--real-episodes: no value for method {m!r}")
+                raise SkyharvestError(f"`real_episodes`: no value for method {m!r}")
             out[m] = default
     return out
 
@@ -83,53 +82,17 @@ def plan_runs(scenarios: list[str], methods: list[str], seeds: list[int], episod
     return runs
 
 
-def run_one(spec: RunSpec, out_dir: str, config: dict, tensorboard: bool = False) -> dict:
-    """One run in a worker: single-threaded torch and numba, result written atomically. Never raises."""
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
-    t0 = time.perf_counter()
-    runs = Path(out_dir) / "runs"
-    err_path = runs / f"{spec.run_id}.error.json"
-    try:
-        import numba
-        import torch
-
-        from ..agents.config import TrainConfig
-        from ..agents.train import train
-        from ..scenario import load_scenario
-
-        torch.set_num_threads(1)
-        numba.set_num_threads(1)
-        scenario = load_scenario(spec.scenario)
-        cfg = TrainConfig.from_dict(config)
-        work = Path(out_dir) / "work" / spec.run_id
-        result = train(scenario, spec.method, spec.seed, spec.real_episodes, cfg, out=work, resume=True,
-                       tensorboard=tensorboard)
-        summary = {"status": "ok", "run_id": spec.run_id, "scenario_arg": spec.scenario, **result.to_json()}
-        atomic_write_json(runs / f"{spec.run_id}.json", summary, overwrite=True)
-        if err_path.exists():
-            err_path.unlink()
-        return {"run_id": spec.run_id, "status": "ok", "seconds": time.perf_counter() - t0}
-    except BaseException as exc:  # noqa: BLE001 - a failing run is recorded, never fatal to the sweep
-        record = {"status": "error", "run_id": spec.run_id, "scenario_arg": spec.scenario, "method": spec.method,
-                  "seed": spec.seed, "error": f"{type(exc).__name__}: {exc}", "traceback": traceback.format_exc()}
-        atomic_write_json(err_path, record, overwrite=True)
-        if isinstance(exc, KeyboardInterrupt):
-            raise
-        return {"run_id": spec.run_id, "status": "error", "error": record["error"],
-                "seconds": time.perf_counter() - t0}
-
-
 def write_or_check_manifest(out: Path, settings: dict) -> None:
     path = out / MANIFEST
     if path.exists():
         old = read_json_object(path, "manifest")
         if not isinstance(old.get("settings"), dict):
-            raise SkyharvestError(f"{path}: not a sweep manifest (no settings); use another --out")
+            raise SkyharvestError(f"{path}: not a sweep manifest (no settings); use another `out`")
         if old.get("settings") != settings:
             keys = sorted(k for k in set(old.get("settings", {})) | set(settings)
                           if old.get("settings", {}).get(k) != settings.get(k))
             raise SkyharvestError(f"{out}: holds a sweep with other settings ({', '.join(keys)}); "
-                                  "use another --out")
+                                  "use another `out`")
         return
     atomic_write_json(path, {"version": MANIFEST_VERSION, "settings": settings,
                              "created": time.strftime("%Y-%m-%dT%H:%M:%S%z")})
@@ -149,53 +112,73 @@ def pending(out: Path, runs: list[RunSpec]) -> list[RunSpec]:
     return todo
 
 
-def sweep(scenarios: list[str], methods: list[str], seeds: int | list[int], real_episodes: str | int,
-          out: str | Path, backend: str = "local", jobs: int = 1, ray_address: str | None = None,
+def sweep(scenarios: list[str], methods: list[str], seeds: int | list[int], real_episodes: str | int | dict,
+          out: str | Path, backend: str | Backend = "local", jobs: int = 1, ray_address: str | None = None,
           config: dict | None = None, progress: bool = True, tensorboard: bool = False) -> dict:
-    """Run every (scenario, method, seed) not yet finished in ``out``; returns counts by status."""
+    """Run every (scenario, method, seed) not yet finished in ``out``; returns counts by status.
+
+    ``backend``: "local" or "ray" (with ``jobs`` parallel runs, ``ray_address`` for "ray"), or a backend
+    object (``backends.Backend``; then ``jobs`` and ``ray_address`` are its own business)."""
     if jobs < 1:
-        raise SkyharvestError(f"--jobs must be >= 1 (got {jobs})")
-    if backend not in ("local", "ray"):
-        raise SkyharvestError(f"--backend must be local or ray (got {backend!r})")
+        raise SkyharvestError(f"`jobs` must be >= 1 (got {jobs})")
+    if isinstance(backend, str) and backend not in BACKENDS:
+        raise SkyharvestError(f"`backend` must be {' or '.join(BACKENDS)} (got {backend!r})")
     todo, cfg, counts = prepare_sweep(scenarios, methods, seeds, real_episodes, out, config)
     if not todo:
         return counts
-    out = Path(out)
-    if backend == "local":
-        results = _run_local(todo, out, cfg, jobs, progress, tensorboard)
-    else:
-        from .ray_backend import run_ray
-
-        results = run_ray(todo, out, cfg, jobs, ray_address, progress, tensorboard)
-    for r in results:
+    if isinstance(backend, str):
+        backend = make_backend(backend, jobs, ray_address)
+    for r in run_all(backend, todo, Path(out), cfg, progress, tensorboard):
         counts[r["status"]] += 1
     return counts
 
 
-def prepare_sweep(scenarios: list[str], methods: list[str], seeds: int | list[int], real_episodes: str | int,
+def run_all(backend: Backend, todo: list[RunSpec], out: Path, cfg: dict, progress: bool,
+            tensorboard: bool = False) -> list[dict]:
+    """The sweep's one progress loop: every run of ``todo`` on ``backend``, a bar step as each completes;
+    returns the runs' results in completion order."""
+    from tqdm import tqdm
+
+    bar = tqdm(total=len(todo), desc=backend.label, unit="run", disable=not progress)
+    results = []
+    completed = backend.map(todo, str(out), cfg, tensorboard)
+    try:
+        for res in completed:
+            results.append(res)
+            bar.set_postfix_str(f"{res['run_id']}: {res['status']}")
+            bar.update(1)
+    finally:
+        bar.close()
+        close = getattr(completed, "close", None)
+        if close is not None:
+            close()  # a backend's clean-up (pool, Ray) runs even when a run is interrupted
+    return results
+
+
+def prepare_sweep(scenarios: list[str], methods: list[str], seeds: int | list[int], real_episodes: str | int | dict,
                   out: str | Path, config: dict | None = None) -> tuple[list[RunSpec], dict, dict]:
     """Validate a sweep, write (or check) its manifest; returns the runs still to do (each for ``run_one``),
     the full training settings and the counts so far. For callers that schedule the runs themselves."""
-    from ..agents.config import TrainConfig
+    from ..settings import TrainConfig
     from ..agents.train import METHODS
     from ..scenario import load_scenario
 
     for m in methods:
         if m not in METHODS:
-            raise SkyharvestError(f"--methods: unknown method {m!r} (choose from {', '.join(METHODS)})")
+            raise SkyharvestError(f"`methods`: unknown method {m!r} (choose from {', '.join(METHODS)})")
     if not scenarios:
         raise SkyharvestError("give at least one scenario")
     seeds = list(range(seeds)) if isinstance(seeds, int) else list(seeds)
     if not seeds:
-        raise SkyharvestError("--seeds must be >= 1")
+        raise SkyharvestError("`seeds` must be >= 1")
     for s in scenarios:
         load_scenario(s)  # validate every scenario before any run starts
-    episodes = parse_real_episodes(str(real_episodes), methods)
+    episodes = parse_real_episodes(real_episodes if isinstance(real_episodes, dict) else str(real_episodes), methods)
     cfg = TrainConfig.from_dict(config or {}).to_dict()
     runs = plan_runs(scenarios, methods, seeds, episodes)
     out = Path(out)
     if out.exists() and not out.is_dir():
-        raise SkyharvestError(f"--out {out}: is not a directory")
+        raise SkyharvestError(f"`out` {out}: is not a directory")
     out.mkdir(parents=True, exist_ok=True)
     (out / "runs").mkdir(exist_ok=True)
     settings = {"scenarios": scenarios, "methods": methods, "seeds": seeds, "real_episodes": episodes,
@@ -203,22 +186,3 @@ def prepare_sweep(scenarios: list[str], methods: list[str], seeds: int | list[in
     write_or_check_manifest(out, settings)
     todo = pending(out, runs)
     return todo, cfg, {"total": len(runs), "skipped": len(runs) - len(todo), "ok": 0, "error": 0}
-
-
-def _run_local(todo: list[RunSpec], out: Path, cfg: dict, jobs: int, progress: bool, tensorboard: bool = False):
-    from joblib import Parallel, delayed
-    from tqdm import tqdm
-
-    bar = tqdm(total=len(todo), desc="sweep", unit="run", disable=not progress)
-    results = []
-    if jobs == 1:
-        gen = (run_one(r, str(out), cfg, tensorboard) for r in todo)
-    else:
-        gen = Parallel(n_jobs=jobs, backend="loky", return_as="generator_unordered")(
-            delayed(run_one)(r, str(out), cfg, tensorboard) for r in todo)
-    for res in gen:
-        results.append(res)
-        bar.set_postfix_str(f"{res['run_id']}: {res['status']}")
-        bar.update(1)
-    bar.close()
-    return results

@@ -30,7 +30,7 @@ Z_TOL = 1e-6  # metres: a campaign's z must equal the scenario altitude to this 
 _MAX_ID = 2**53  # flight ids and node indices stay exact in a float64 column
 
 
-def campaign_format(path: str | Path, option: str = "measurements") -> str:
+def campaign_format(path: str | Path, option: str = "`measurements`") -> str:
     """``csv`` or ``parquet`` from the file extension; anything else is refused."""
     suffix = Path(path).suffix.lower()
     if suffix not in FORMATS:
@@ -139,7 +139,7 @@ def _show(raw) -> str:
     return text if len(text) <= 40 else text[:37] + "..."
 
 
-def read_campaign(path: str | Path, scenario, option: str = "measurements") -> MeasurementLog:
+def read_campaign(path: str | Path, scenario, option: str = "`measurements`") -> MeasurementLog:
     """A campaign file as a ``MeasurementLog`` of ``scenario``; a bad file is refused in one line."""
     path = Path(path)
     where = f"{option} {path}"
@@ -182,7 +182,7 @@ def read_campaign(path: str | Path, scenario, option: str = "measurements") -> M
 
 # ---- writing --------------------------------------------------------------------------------------
 def write_campaign(log: MeasurementLog, path: str | Path, altitude: float | None = None, *,
-                   overwrite: bool = False, option: str = "export-measurements") -> Path:
+                   overwrite: bool = False, option: str = "`export_measurements`") -> Path:
     """Write ``log`` as a campaign file (atomically); ``altitude`` adds the ``z`` column."""
     fmt = campaign_format(path, option)
     uav_xy, node, gain_db, flight = log.arrays
@@ -208,10 +208,10 @@ def write_campaign(log: MeasurementLog, path: str | Path, altitude: float | None
     return atomic_write(path, lambda p: pq.write_table(table, p), overwrite=overwrite)
 
 
-def check_output(path: str | Path | None, force: bool, option: str = "--export-measurements") -> None:
+def check_output(path: str | Path | None, force: bool, option: str = "`export_measurements`") -> None:
     """Refuse a bad or existing output path before any work is done."""
     if path is None:
         return
     campaign_format(path, option)
     if Path(path).exists() and not force:
-        raise LearningError(f"{option} {path}: already exists (refusing to overwrite; pass --force)")
+        raise LearningError(f"{option} {path}: already exists (refusing to overwrite; pass `force=True`)")

@@ -14,15 +14,24 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from ..errors import LearningError
 from .channel_net import ChannelNetConfig, LearnedChannel
 from .joint import JointConfig, learn_jointly
-from .learned_world import LearningConfig, estimated_positions, learned_world
+from .learned_world import estimated_positions, learned_world
 from .localize import LocalizeConfig, NodeEstimate, NodePosterior
 from .priors import ChannelPrior, CorrectionPrior
+
+
+@dataclass(frozen=True)
+class LearningConfig:
+    channel: ChannelNetConfig = field(default_factory=ChannelNetConfig)
+    localize: LocalizeConfig = field(default_factory=LocalizeConfig)
+    joint: JointConfig = field(default_factory=JointConfig)
+    prior: ChannelPrior = field(default_factory=ChannelPrior)
 
 
 def _sections():
@@ -30,26 +39,38 @@ def _sections():
             ("pso", LocalizeConfig().pso, set()), ("joint", JointConfig(), set()), ("prior", ChannelPrior(), set()))
 
 
-def learning_keys() -> dict[str, tuple[str, object, bool]]:
-    """Flat setting name -> (section, default value, whether None is allowed)."""
+def learning_fields() -> dict[str, tuple[str, object, object]]:
+    """Flat setting name -> (section, default value, type hint): the ``[learning]`` table's schema."""
+    from .._strict import field_types
+
     out = {}
     for section, default, skip in _sections():
+        types = field_types(type(default))
         for f in dataclasses.fields(default):
             if f.name not in skip:
-                out[f.name] = (section, getattr(default, f.name), "None" in str(f.type))
+                out[f.name] = (section, getattr(default, f.name), types[f.name])
     return out
+
+
+def learning_model():
+    """The strict model of the ``[learning]`` table (unknown keys and wrong types refused)."""
+    from .._strict import model_from_fields
+
+    return model_from_fields("learning", tuple((k, hint, d) for k, (_, d, hint) in learning_fields().items()))
 
 
 def learning_config_from_dict(values: dict | None, seed: int = 0) -> LearningConfig:
     """A ``LearningConfig`` from a flat mapping of settings (empty: the defaults)."""
-    values = dict(values or {})
-    keys = learning_keys()
+    from .._strict import validated
+
+    try:
+        clean = validated(learning_model(), dict(values or {}), "learning")
+    except ValueError as exc:
+        raise LearningError(str(exc)) from None
+    fields_ = learning_fields()
     parts: dict[str, dict] = {"channel": {"seed": int(seed)}, "localize": {}, "pso": {}, "joint": {}, "prior": {}}
-    for k, v in values.items():
-        if k not in keys:
-            raise LearningError(f"learning.{k}: unknown setting (known: {', '.join(sorted(keys))})")
-        section, default, optional = keys[k]
-        parts[section][k] = None if (optional and v is None) else _coerce(k, v, default)
+    for k, v in clean.items():
+        parts[fields_[k][0]][k] = v
     try:
         pso = dataclasses.replace(LocalizeConfig().pso, **parts["pso"])
         localize = LocalizeConfig(pso=pso, **parts["localize"])
@@ -59,34 +80,6 @@ def learning_config_from_dict(values: dict | None, seed: int = 0) -> LearningCon
     except (TypeError, ValueError) as exc:
         raise LearningError(f"learning: {exc}") from None
     return LearningConfig(channel=channel, localize=localize, joint=joint, prior=prior)
-
-
-def _coerce(key: str, v, default):
-    bad = LearningError(f"learning.{key}: must be like {default!r} (got {v!r})")
-    if isinstance(default, bool) or isinstance(v, bool):
-        if not (isinstance(default, bool) and isinstance(v, bool)):
-            raise bad
-        return v
-    if isinstance(default, tuple):
-        if not isinstance(v, (list, tuple)) or not v:
-            raise bad
-        kind = type(default[0]) if default else type(v[0])
-        if kind is float and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v):
-            return tuple(float(x) for x in v)
-        if not all(isinstance(x, kind) and not isinstance(x, bool) for x in v):
-            raise bad
-        return tuple(v)
-    if default is None:  # optional numbers defaulting to None (lr)
-        if isinstance(v, (int, float)):
-            return float(v)
-        raise bad
-    if isinstance(default, float):
-        if isinstance(v, (int, float)):
-            return float(v)
-        raise bad
-    if not isinstance(v, type(default)):
-        raise bad
-    return v
 
 
 class WorldLearner:

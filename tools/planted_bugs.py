@@ -1,10 +1,12 @@
 """Plant one-line bugs, one at a time, in a scratch copy of the project and check that the tests catch each.
 
-    python benchmarks/planted_bugs.py [--only NAME ...]
+    python tools/planted_bugs.py [--only NAME ...] [--out FILE]      (or: make planted-bugs)
 
 Each bug is a (file, old line, new line, test files) entry: the scratch copy (src/, tests/, pyproject.toml
 in a temporary folder) gets the one-line change, then ``pytest -x`` runs the listed test files (a subset of
-``make test``; the bug counts as caught when one of them fails). Writes benchmarks/results/planted_bugs.json.
+``make test``; the bug counts as caught when one of them fails). A test tool (it checks the test suite, it
+measures nothing), kept out of benchmarks/; its verdicts go with the other result files, to
+benchmarks/results/planted_bugs.json (``--out``), with the benchmarks' common header (benchmarks/harness.py).
 """
 
 from __future__ import annotations
@@ -21,6 +23,8 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "src"))
+sys.path.insert(0, str(ROOT / "benchmarks"))
+import harness  # noqa: E402 (the benchmarks' shared harness: result header, atomic writes)
 
 BUGS = [
     # --- the issue's planted bug classes -------------------------------------------------------------------
@@ -48,7 +52,7 @@ BUGS = [
     ("sweep redo: a failed run counts as finished", "src/skyharvest/experiments/sweep.py",
      "        if not path.exists():", "        if not path.exists() and not path.with_suffix('.error.json').exists():",
      ["tests/test_sweep_failures.py"]),
-    ("sweep redo: the error record of a redone run is kept", "src/skyharvest/experiments/sweep.py",
+    ("sweep redo: the error record of a redone run is kept", "src/skyharvest/experiments/run.py",
      "            err_path.unlink()", "            pass",
      ["tests/test_sweep_failures.py"]),
     ("resume: the config is not compared", "src/skyharvest/agents/checkpoint.py",
@@ -62,14 +66,15 @@ BUGS = [
     ("resume: a checkpoint with more episodes than asked is accepted", "src/skyharvest/agents/checkpoint.py",
      "    if done > total:", "    if done > total + 1:",
      ["tests/test_checkpoint.py"]),
-    ("Algorithm 1: the real episode's increment skips the sync check", "src/skyharvest/agents/methods.py",
+    ("Algorithm 1: the real episode's increment skips the sync check", "src/skyharvest/agents/algorithm1.py",
      "        self._tick()  # line 5", "        self.t += 1  # line 5",
      ["tests/test_algorithm1.py"]),
-    ("Algorithm 1: the real episode is not counted", "src/skyharvest/agents/methods.py",
+    ("Algorithm 1: the real episode is not counted", "src/skyharvest/agents/algorithm1.py",
      "        self._tick()  # line 5", "        pass  # line 5",
      ["tests/test_algorithm1.py"]),
     ("Algorithm 1: sync one episode late", "src/skyharvest/agents/schedules.py",
-     "    if t % agent.cfg.target_sync == 0:", "    if t % agent.cfg.target_sync == 1:",
+     "    if agent.cfg.tau == 0 and t % agent.cfg.target_sync == 0:",
+     "    if agent.cfg.tau == 0 and t % agent.cfg.target_sync == 1:",
      ["tests/test_algorithm1.py"]),
     # --- security and the readers -----------------------------------------------------------------------
     ("checkpoint unpickled (weights_only=False)", "src/skyharvest/agents/checkpoint.py",
@@ -84,11 +89,11 @@ BUGS = [
      "        total += float(world.step_data[p, a_exec])",
      "        total += float(world.step_data[p, a_exec]) if b > 2 else 0.0",
      ["tests/test_train.py::test_evaluation_is_the_true_value_of_the_flown_actions"]),
-    ("channel RMSE: the classes swapped", "src/skyharvest/learn/learned_world.py",
+    ("channel RMSE: the classes swapped", "src/skyharvest/learn/pipeline.py",
      '    for key, mask in (("los", true_world.los), ("nlos", ~true_world.los)):',
      '    for key, mask in (("los", ~true_world.los), ("nlos", true_world.los)):',
      ["tests/test_learn_world.py::test_channel_rmse_hand_values"]),
-    ("random safe flights choose among all actions", "src/skyharvest/learn/learned_world.py",
+    ("random safe flights choose among all actions", "src/skyharvest/learn/pipeline.py",
      "            safe = np.flatnonzero(env.safe_action_mask())", "            safe = np.arange(5)",
      ["tests/test_learn_world.py::test_random_safe_flights_never_need_the_controller"]),
     ("map encoder: transposed crop", "src/skyharvest/agents/map_features.py",
@@ -106,11 +111,24 @@ def plant(root: Path, file: str, old: str, new: str) -> None:
     path.write_text(text.replace(old, new))
 
 
-def main() -> int:
+def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--only", nargs="*", help="substrings of bug names to run")
-    args = ap.parse_args()
-    from skyharvest._io import atomic_write_json
+    ap.add_argument("--out", type=Path, default=harness.RESULTS / "planted_bugs.json",
+                    help="results JSON (replaced atomically; default benchmarks/results/planted_bugs.json)")
+    ap.add_argument("--check", action="store_true",
+                    help="only check that every line to change occurs once in the tree (after a refactor); no tests")
+    args = ap.parse_args(argv)
+    if args.check:
+        stale = []
+        for name, file, old, _, _ in BUGS:
+            path = ROOT / file
+            n = path.read_text().count(old) if path.is_file() else 0
+            if n != 1:
+                stale.append(name)
+                print(f"STALE   {name}: {file} holds the line to change {n} times: {old.strip()!r}")
+        print(f"{len(BUGS) - len(stale)} of {len(BUGS)} planted bugs apply to this tree")
+        return 1 if stale else 0
 
     rows = []
     for name, file, old, new, tests in BUGS:
@@ -131,10 +149,10 @@ def main() -> int:
                          "caught_by": failed[:1], "exit": r.returncode,
                          "seconds": round(time.perf_counter() - t0, 1)})
             print(f"{'CAUGHT ' if r.returncode == 1 else 'MISSED '} {name}: {failed[:1]}", flush=True)
-    atomic_write_json(ROOT / "benchmarks" / "results" / "planted_bugs.json",
-                      {"bugs": rows, "caught": sum(r["caught"] for r in rows), "total": len(rows),
-                       "note": "timings measured on a shared 2-core machine under load: indicative only"},
-                      overwrite=True)
+    harness.write_json(args.out, {**harness.header("planted_bugs", argv), "bugs": rows,
+                                  "caught": sum(r["caught"] for r in rows), "total": len(rows),
+                                  "note": "timings measured on a shared 2-core machine under load: indicative only"},
+                       overwrite=True)
     return 0 if all(r["caught"] for r in rows) else 1
 
 

@@ -1,9 +1,24 @@
-"""Every hyperparameter in one place, with the paper's values where the paper gives them."""
+"""The settings tree: every training and learning hyperparameter, typed, with one strict parser.
+
+``TrainConfig`` holds the sections ``dqn``, ``map_dqn``, ``model`` (model-aided methods) and ``learning``
+(the world learner's flat table: channel network, localization, PSO, joint learning, channel prior; its
+keys are listed by ``learn.learner.learning_fields``), plus a few top-level keys. Defaults are the
+paper's where the paper gives them.
+
+``parse_settings`` is the one way in: a TOML file (``load_settings``), a Python mapping, a sweep's
+manifest all pass through it, so an unknown key or a wrong type anywhere is refused with one line naming
+where it came from and the key, before any run folder is created or any world is built.
+``settings_to_toml`` is the one way out (``skyharvest config``); ``to_dict`` gives the tree as plain
+values and ``parse_settings(cfg.to_dict())`` returns ``cfg``.
+"""
 
 from __future__ import annotations
 
-from dataclasses import MISSING, asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field, fields
 
+from ._io import toml_value
+from ._strict import model_of, validated
+from .errors import SkyharvestError
 
 @dataclass(frozen=True)
 class DQNConfig:
@@ -92,11 +107,17 @@ class TrainConfig:
     torch_threads: int = 1
 
     def to_dict(self) -> dict:
+        """The whole tree as plain values (JSON/TOML-ready); ``parse_settings`` reads it back unchanged."""
         return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict, where: str = "settings") -> "TrainConfig":
+        """The strict parser (``parse_settings``): unknown keys and wrong types are refused."""
+        return parse_settings(d, where)
 
     def validate(self) -> None:
         """Refuse settings no run could use; raises ValueError naming the key."""
-        from .map_obs import LAYERS
+        from .agents.map_obs import LAYERS
 
         m, g = self.model, self.map_dqn
         checks = _dqn_checks(self.dqn, "dqn") + _dqn_checks(g, "map_dqn") + [
@@ -129,18 +150,6 @@ class TrainConfig:
             if not ok:
                 raise ValueError(msg)
 
-    @classmethod
-    def from_dict(cls, d: dict) -> "TrainConfig":
-        d = dict(d)
-        tup = lambda sec: {k: tuple(v) if isinstance(v, list) else v for k, v in sec.items()}  # noqa: E731
-        dqn = DQNConfig(**tup(d.pop("dqn", {})))
-        map_dqn = MapDQNConfig(**tup(d.pop("map_dqn", {})))
-        model = ModelAidedConfig(**d.pop("model", {}))
-        d["learning"] = dict(d.get("learning", {}))
-        names = {f.name for f in fields(cls)}
-        return cls(dqn=dqn, map_dqn=map_dqn, model=model, **{k: v for k, v in d.items() if k in names})
-
-
 def _dqn_checks(d: DQNConfig, where: str) -> list[tuple[bool, str]]:
     return [
         (all(h >= 1 for h in d.hidden), f"{where}.hidden: every layer needs >= 1 unit"),
@@ -157,94 +166,83 @@ def _dqn_checks(d: DQNConfig, where: str) -> list[tuple[bool, str]]:
     ]
 
 
-def _check_section(cls, values: dict, where: str) -> dict:
-    """Keys must be fields of ``cls``; values must have the type of the field's default."""
-    from ..errors import SkyharvestError
 
-    if not isinstance(values, dict):
-        raise SkyharvestError(f"{where}: must be a table")
-    known = {f.name: f for f in fields(cls)}
-    out = {}
-    for k, v in values.items():
-        if k not in known:
-            raise SkyharvestError(f"{where}.{k}: unknown key (known: {', '.join(known)})")
-        f = known[k]
-        default = f.default if f.default is not MISSING else f.default_factory()
-        elem = type(default[0]) if isinstance(default, tuple) and default else int
-        ok = (isinstance(v, bool) == isinstance(default, bool)) and (
-            isinstance(v, type(default)) or (isinstance(default, float) and isinstance(v, int))
-            or (isinstance(default, tuple) and isinstance(v, list)
-                and all(isinstance(x, elem) and not isinstance(x, bool) for x in v))
-            or (isinstance(default, dict) and isinstance(v, dict)) or (default is None and isinstance(v, (int, float))))
-        if not ok:
-            raise SkyharvestError(f"{where}.{k}: must be {type(default).__name__} (got {v!r})")
-        out[k] = tuple(v) if isinstance(default, tuple) else (float(v) if isinstance(default, float) else v)
-    return out
+_SECTIONS = {"dqn": DQNConfig, "map_dqn": MapDQNConfig, "model": ModelAidedConfig}
+_TOP = frozenset({"dqn", "map_dqn", "model", "learning"})
 
 
-def train_config_from_mapping(data: dict, where: str = "config") -> TrainConfig:
-    from ..errors import SkyharvestError
+def parse_settings(data, where: str = "settings") -> TrainConfig:
+    """A ``TrainConfig`` from a mapping of sections (missing keys take their defaults).
 
+    ``where`` names the source in messages (``config run.toml``); every problem is a ``SkyharvestError``
+    of one line: ``<where>: <section>.<key>: <what is wrong>``.
+    """
+    if not isinstance(data, dict):
+        raise SkyharvestError(f"{where}: settings must be a table (got {type(data).__name__})")
     data = dict(data)
-    dqn = DQNConfig(**_check_section(DQNConfig, data.pop("dqn", {}), f"{where}: dqn"))
-    map_dqn = MapDQNConfig(**_check_section(MapDQNConfig, data.pop("map_dqn", {}), f"{where}: map_dqn"))
-    model = ModelAidedConfig(**_check_section(ModelAidedConfig, data.pop("model", {}), f"{where}: model"))
-    learning = data.pop("learning", {})
-    if not isinstance(learning, dict):
-        raise SkyharvestError(f"{where}: learning: must be a table")
-    top = _check_section(TrainConfig, data, where) if data else {}
+    unknown = [k for k in data if k not in _TOP and k not in {f.name for f in fields(TrainConfig)}]
+    if unknown:
+        known = ", ".join(f.name for f in fields(TrainConfig))
+        raise SkyharvestError(f"{where}: {unknown[0]}: unknown key or section (known: {known})")
     try:
-        cfg = TrainConfig(dqn=dqn, map_dqn=map_dqn, model=model, learning=dict(learning), **top)
+        sections = {name: cls(**validated(model_of(cls), data.pop(name, {}), name)) for name, cls in _SECTIONS.items()}
+        learning = _parse_learning(data.pop("learning", {}))
+        top = validated(model_of(TrainConfig, _TOP), data, "")
+        cfg = TrainConfig(**sections, learning=learning, **top)
         cfg.validate()
-    except (TypeError, ValueError) as exc:
+    except ValueError as exc:
         raise SkyharvestError(f"{where}: {exc}") from None
     return cfg
 
 
-def load_train_config(path) -> TrainConfig:
-    """A TOML file of training settings (sections dqn, map_dqn, model, learning), or the defaults for None."""
+def _parse_learning(values) -> dict:
+    """The ``[learning]`` table checked key by key and as a whole (the learner's own cross-checks)."""
+    from .learn.learner import learning_config_from_dict, learning_model
+
+    clean = validated(learning_model(), values, "learning")
+    try:
+        learning_config_from_dict(clean)  # the sections' own cross-checks (e.g. grid_step > 0)
+    except SkyharvestError as exc:
+        raise ValueError(str(exc)) from None
+    return clean
+
+
+def load_settings(path) -> TrainConfig:
+    """Settings from a TOML file (sections dqn, map_dqn, model, learning), or the defaults for None."""
     import tomllib
     from pathlib import Path
-
-    from ..errors import SkyharvestError
 
     if path is None:
         return TrainConfig()
     try:
         data = tomllib.loads(Path(path).read_text())
     except FileNotFoundError:
-        raise SkyharvestError(f"--config {path}: not found") from None
+        raise SkyharvestError(f"config {path}: not found") from None
+    except IsADirectoryError:
+        raise SkyharvestError(f"config {path}: is a directory, not a TOML file") from None
     except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
-        raise SkyharvestError(f"--config {path}: not readable TOML ({' '.join(str(exc).split())})") from None
-    return train_config_from_mapping(data, where=f"config {path}")
+        raise SkyharvestError(f"config {path}: not readable TOML ({' '.join(str(exc).split())})") from None
+    return parse_settings(data, where=f"config {path}")
 
 
-def config_to_toml(cfg: TrainConfig) -> str:
-    def val(v):
-        if isinstance(v, bool):
-            return "true" if v else "false"
-        if isinstance(v, str):
-            return f'"{v}"'
-        if isinstance(v, (tuple, list)):
-            return "[" + ", ".join(val(x) for x in v) + "]"
-        return repr(v)
+def settings_to_toml(cfg: TrainConfig) -> str:
+    """The whole tree as a TOML file ``load_settings`` reads back; unset learning keys as comments."""
+    from .learn.learner import learning_fields
 
     lines = ["# skyharvest training settings (every key optional; defaults shown)"]
     for f in fields(cfg):
         v = getattr(cfg, f.name)
-        if f.name in ("dqn", "map_dqn", "model", "learning"):
+        if f.name in _TOP:
             continue
-        lines.append(f"# {f.name} = <scenario's [safety] penalty>" if v is None else f"{f.name} = {val(v)}")
-    for section in ("dqn", "map_dqn", "model"):
+        lines.append(f"# {f.name} = <scenario's [safety] penalty>" if v is None else f"{f.name} = {toml_value(v)}")
+    for section in _SECTIONS:
         lines.append(f"\n[{section}]")
         sub = getattr(cfg, section)
-        lines += [f"{f.name} = {val(getattr(sub, f.name))}" for f in fields(sub)]
-    from ..learn.learner import learning_keys
-
+        lines += [f"{f.name} = {toml_value(getattr(sub, f.name))}" for f in fields(sub)]
     lines.append("\n[learning]  # channel network (learn/channel_net.py), localization and PSO (learn/localize.py)")
-    for k, (section, default, _) in learning_keys().items():
+    for k, (section, default, _) in learning_fields().items():
         if k in cfg.learning:
-            lines.append(f"{k} = {val(cfg.learning[k])}")
+            lines.append(f"{k} = {toml_value(cfg.learning[k])}")
         else:
-            lines.append(f"# {k} = {'<none>' if default is None else val(default)}  ({section})")
+            lines.append(f"# {k} = {'<none>' if default is None else toml_value(default)}  ({section})")
     return "\n".join(lines) + "\n"
