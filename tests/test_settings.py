@@ -111,3 +111,21 @@ def test_sweep_api_refuses_a_bad_mapping_and_writes_nothing(tmp_path):
     with pytest.raises(SkyharvestError, match=r"dqn\.lrr: unknown key"):
         sweep(["paper"], ["dqn"], 1, "1", out, config={"dqn": {"lrr": 1}}, progress=False)
     assert not out.exists()
+
+
+def test_sweep_manifest_round_trips_the_full_settings(tmp_path):
+    from conftest import write_tiny
+
+    from skyharvest.experiments.sweep import MANIFEST, prepare_sweep
+
+    cfg = _non_default()
+    out = tmp_path / "sw"
+    prepare_sweep([write_tiny(tmp_path)], ["dqn"], 1, 2, out, config=cfg.to_dict())
+    stored = json.loads((out / MANIFEST).read_text())["settings"]["config"]
+    assert parse_settings(stored, where="manifest") == cfg  # every section, the learning table included
+    assert stored["learning"]["zoom"] == [2.0, 0.5] and stored["dqn"]["double_dqn"] is True
+    # the same settings again are the same sweep; a changed one is refused, nothing overwritten
+    prepare_sweep([write_tiny(tmp_path)], ["dqn"], 1, 2, out, config=cfg.to_dict())
+    with pytest.raises(SkyharvestError, match="other settings"):
+        prepare_sweep([write_tiny(tmp_path)], ["dqn"], 1, 2, out, config={**cfg.to_dict(), "penalty": 4.0})
+    assert json.loads((out / MANIFEST).read_text())["settings"]["config"] == stored

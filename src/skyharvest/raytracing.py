@@ -18,10 +18,9 @@ What the mean gain of a link (UAV sample point, node) is here, in the order it i
    A cell's value is the incoherent (power) sum of the rays that cross it, per unit area: a local mean,
    without small-scale fading (the scenario's i.i.d. shadowing stays on top, per LoS class).
 3. **Smoothing**: the map is a Monte Carlo estimate (``samples`` rays per node); a Gaussian window of
-   standard deviation ``smoothing_m`` (in power) removes most of its noise (measured on the paper
-   scenario at 4e6 rays, two independent seeds: NLoS Monte Carlo noise 3.3 dB per 5 m cell unsmoothed,
-   1.4 dB at 5 m, 0.8 dB at 7.5 m; a wider window also blurs real structure, e.g. the ground reflection's
-   Brewster dip) and is read back at each sample point by bilinear interpolation.
+   standard deviation ``smoothing_m`` (in power) removes most of its noise (a wider window removes more
+   but also blurs real structure, e.g. the ground reflection's Brewster dip; measurements:
+   docs/design.md#ray-traced-smoothing) and is read back at each sample point by bilinear interpolation.
 4. **Floor**: a link with neither a LoS ray nor any ray-traced power (or less than ``floor_db``) gets
    ``floor_db`` (default -150 dB: at the paper's 20 dBm / -80 dBm it carries no data).
 

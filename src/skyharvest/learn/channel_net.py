@@ -3,50 +3,44 @@
 positions (the anchors; in the joint learner also unknown nodes once confidently placed, ``joint``), each
 classified LoS / NLoS by the 3D map (exact ``LosIndex`` geometry), by the paper's negative log-likelihood
 
-    L = log(sigma_LoS^2 / sigma_NLoS^2) sum w  +  sum w (g - psi)^2 / sigma_LoS^2  +  sum (1 - w) (g - psi)^2 / sigma_NLoS^2
+    L = log(sigma_LoS^2 / sigma_NLoS^2) sum w + sum w (g - psi)^2 / sigma_LoS^2 + sum (1 - w) (g - psi)^2 / sigma_NLoS^2
 
 (eq. 16; ``nll_eq16``). The shadowing spreads sigma_z are known and the anchors' classes w are fixed by the
 map, so the first term is a constant during channel learning: minimising L is minimising the
 sigma-weighted squared error, which is what the optimiser sees. (In localization the classes depend on
 the candidate position, and there the log-ratio term counts; see ``localize``.)
 
-Design, each choice measured (``benchmarks/bench_localization.py`` reruns the comparison):
+Design (measurements: docs/design.md#channel-training; ``benchmarks/bench_localization.py`` reruns them):
 
 * Inputs are normalised: distance enters as log10(d) (``distance_feature="log"``), then log10(d) and phi
   are standardised with the training set's (weighted) mean and spread; w stays 0/1; the target is
   standardised too. The channel error is judged over the whole map (docs/model.md section 8), yet random flights
-  only see the anchors out to ~450 m while map links reach ~830 m: the fit must extrapolate, and a
+  see the anchors only over part of the distances a map link can have: the fit must extrapolate, and a
   network fed raw d does so far worse.
 * Roughness penalty (``roughness``, default 1e-2): the training loss adds the mean squared second
   derivative of the normalised output with respect to the normalised log-distance, on ``collocation``
   log-spaced distances along the scenario's own link geometry (fixed UAV altitude and node height) over
   every distance a map link can have, per class. This is the smoothing-spline prior: where there are
   measurements they dominate; beyond them the curve continues straight in log-distance instead of
-  bending at random (the unpenalised network's whole-map RMSE swings between 0.2 and 3 dB with the
-  flight seed).
+  bending at random (without it, the whole-map error of the network depends wildly on the flight seed).
 * Full-batch L-BFGS (strong-Wolfe line search) in float64 on unique-input statistics (a sum of squares
   over the rows with one input is ss + n (mean - psi)^2, so loss and gradient equal those over the raw
   rows up to a constant). L-BFGS is restarted with a fresh history when its line search stalls at a relu
-  kink. It reaches a lower objective than full-batch Adam at a fraction of the time.
+  kink. It reaches a lower objective than full-batch Adam, in less time.
 * Initialisation: Glorot-uniform weights; the tanh layer's biases spread uniformly over [-2, 2] (the
-  standardised input range) rather than zero, which reaches 3-10x lower noise-free error. ``inits``
-  networks from different seeded initialisations can be trained, the lowest objective kept; with this
-  initialisation a second start did not lower the worst channel RMSE over 10 flight seeds, so the
-  default is one.
+  standardised input range) rather than zero, so the units' transitions tile the inputs instead of all
+  sitting at the data mean: a much lower noise-free error. ``inits`` networks from different seeded
+  initialisations can be trained, the lowest objective kept; with this initialisation a second start did
+  not improve the worst case, so the default is one.
 * Fine-tuned as the log grows (``WorldLearner``, ``warm_start``): the first fit starts from scratch; each
   later fit starts from the previous network *and its input/target normalisation* (so it starts from the
-  very function learned before) and runs at most ``warm_iter`` L-BFGS iterations. On the 5-flight
-  benchmark logs the fifth fit took 0.37 s instead of 1.52 s, median RMSE 0.106 / 0.251 dB (LoS / NLoS)
-  against 0.132 / 0.259 from scratch, worst 0.424 / 0.546 against 0.198 / 0.441
-  (``benchmarks/bench_localization.py``, with 150 iterations then). ``warm_iter`` is 50: on the last fit
-  of a paper, one-anchor-nlos and round-trip run, 50 iterations leave the curves within 0.16-0.34 dB of
-  150 (150 and 300 differ by 0.20-0.40 dB: the objective is flat there), at 0.17 s against 0.42-0.67 s
-  per fit. ``warm_start=False`` retrains from scratch each time, so the channel is a function of (log,
-  seed) alone.
+  very function learned before) and runs at most ``warm_iter`` L-BFGS iterations: much faster than a fit
+  from scratch, at a similar median channel error (a larger worst case). ``warm_iter`` is 50: the
+  objective is flat beyond, so more iterations move the curves little and cost several times more.
+  ``warm_start=False`` retrains from scratch each time, so the channel is a function of (log, seed) alone.
 * Deterministic for a seed: weights are initialised from a local ``torch.Generator``; the global torch RNG
   is seeded inside ``torch.random.fork_rng`` (so callers' RNG state is untouched) and training runs on
-  one thread (``threads``), restored afterwards. Two threads were measured 10x slower on the shared
-  2-core machine.
+  one thread (``threads``), restored afterwards (more threads were much slower on a shared machine).
 * Physically sane where the data are silent (on the same collocation points, both classes): the gain may
   not grow with distance (``monotone``: squared positive slopes penalised), NLoS may not lie above LoS
   (``ordering``), and each class is pulled towards a weak prior line (``priors.ChannelPrior``, with the

@@ -7,7 +7,7 @@ network as a ``Channel``: it applies the input and target normalisation it was f
 rebuilt exactly (``state_dict``), and tabulates itself for the localization search (``table``).
 
 Here is what the channel *is*; how it is fitted (the eq. 16 objective, penalties, L-BFGS, warm starts,
-and the measurements behind each choice) is ``channel_net``.
+and why each choice) is ``channel_net`` (measurements: docs/design.md#channel-network).
 """
 
 from __future__ import annotations
@@ -35,7 +35,7 @@ class ChannelNetConfig:
     max_iter: int = 600  # L-BFGS iterations (per initialisation), or Adam epochs
     lr: float | None = None  # default 1.0 for L-BFGS, 0.01 for Adam
     tolerance: float = 1e-12  # L-BFGS stops when the loss changes less than this
-    history: int = 20  # L-BFGS memory (50 was measured 2x slower per fit for the same objective)
+    history: int = 20  # L-BFGS memory (longer was slower per fit, same objective: docs/design.md#channel-network)
     inits: int = 1  # networks trained from different initialisations; the lowest objective is kept
     warm_start: bool = True  # later fits (WorldLearner) start from the previous network
     warm_iter: int = 50  # L-BFGS iterations of a warm-started fit
@@ -97,8 +97,8 @@ class _Net(torch.nn.Module):
 def _init_linear(lin: torch.nn.Linear, act: str, generator: torch.Generator) -> None:
     """Glorot-uniform weights with the activation's gain. Biases: zero, except the tanh layer's, drawn
     uniformly in [-2, 2] so its units' transitions tile the standardised input range (with zero biases
-    they all sit at the data mean, and L-BFGS ends in poorer local minima: measured 3-10x higher
-    noise-free error)."""
+    they all sit at the data mean, and L-BFGS ends in poorer local minima, of much higher noise-free error;
+    measurements: docs/design.md#channel-network)."""
     gain = {"relu": math.sqrt(2.0), "elu": math.sqrt(2.0), "tanh": 5.0 / 3.0}.get(act, 1.0)
     fan_in, fan_out = lin.in_features, lin.out_features
     bound = gain * math.sqrt(6.0 / (fan_in + fan_out))

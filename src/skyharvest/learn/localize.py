@@ -8,7 +8,7 @@ NLoS by the 3D map *for that candidate* (exact ``LosIndex`` geometry from c to t
 (eq. 18). Here the log-ratio term does depend on c (the classes move with the candidate), so it stays.
 Nodes are localized one by one (the paper's single-node decomposition; the channel is shared).
 
-What makes it fast and robust (each step measured on the paper scenario, ``bench_localization``):
+What makes it fast and robust (measurements: docs/design.md#localization-search):
 
 * Measurements are reduced to unique UAV points with count, mean and scatter per point (a sum of
   squares over the rows at a point is ss + n (mean - psi)^2), so a candidate costs one LoS test and one
@@ -17,8 +17,8 @@ What makes it fast and robust (each step measured on the paper scenario, ``bench
   0.05 m ground-distance grid (UAV altitude and node height are fixed, so d and phi follow from the
   ground distance), interpolated linearly.
 * The objective (``objective.NodeObjective``) is one numba kernel over a chunk of candidates: table
-  look-up, both classes' corrections and the per-point costs without (C, U) temporaries (localization
-  time of a 10-real-episode paper run, profiled: 7.4 s in numpy, 4.3 s with the kernel).
+  look-up, both classes' corrections and the per-point costs without (C, U) temporaries (markedly faster
+  than the same objective in numpy).
 * The landscape is a patchwork: each measurement's class flips along the shadow edges of buildings, a
   misclassified short link costs hundreds, and the cell of the true position is often under a square
   metre. A PSO started uniformly over the map, and even one seeded at the best point of a coarse scan,
@@ -29,9 +29,7 @@ What makes it fast and robust (each step measured on the paper scenario, ``bench
      flights: ``GridLos``). For this ranking only, the objective is made robust to the links a point a
      few metres from the truth misclassifies: each measurement's misfit is truncated at ``scan_cap``
      sigma^2, and it may be taken under the other class at a price of ``scan_flip`` sigma^2 (for the
-     three worst nodes of a suite scenario the true basin moved from rank 11, 7 and none to 3, 3 and 0;
-     with four starts, the suite's 90th-percentile error after 5 random flights went from 18.1 to 12.9 m:
-     30 scenarios x 3 seeds, ``skyharvest scenarios --seed 0``);
+     worst nodes this brings the true basin among the starts, and it lowers the suite's tail error);
   2. the ``n_starts`` best *local minima* of the scan (one per basin: the best few points of one wide
      basin are no alternatives) are each refined by a zoom: local scans of ever finer grids (``zoom``
      steps, each over +- the previous step), the first ``robust_zoom`` scored like the scan, the rest with

@@ -121,7 +121,8 @@ class CorrectedChannel:
 class TabulatedChannel:
     """A learned channel read from its ``GainTable`` (fixed UAV altitude and node height, so the gain is a
     function of the ground distance per class): a world drawn from the posterior costs a table look-up per
-    link instead of a network evaluation (16 draws per update: 1.9 s -> 0.6 s on the paper scenario)."""
+    link instead of a network evaluation, several times cheaper per update (measurements:
+    docs/design.md#tabulated-posterior-draws)."""
 
     base: object
     table: object  # GainTable of ``base`` for the scenario's height difference, covering the map's diagonal

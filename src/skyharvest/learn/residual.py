@@ -1,19 +1,18 @@
 """The residual the learned curves cannot explain: extra noise per LoS class, and its correlation along the flight.
 
 When the truth is ray-traced, the learned channel psi(d, phi, class) is a misspecified model: reflections and
-diffraction make the true NLoS gain depend on where the link is, not only on (d, phi). On the ray-traced paper
-scenario the anchors' measurements scatter around the learned NLoS curve by ~9-10 dB, against a shadowing
-sigma of 2.24 dB. Localization (eq. 18) weighs every measurement by the known 1 / sigma_z^2, so it would trust
-the NLoS misfits four times too much and be pulled towards wrong places.
+diffraction make the true NLoS gain depend on where the link is, not only on (d, phi), and the anchors'
+measurements scatter around the learned NLoS curve by several times the shadowing sigma. Localization (eq. 18)
+weighs every measurement by the known 1 / sigma_z^2, so it would trust the NLoS misfits far too much and be
+pulled towards wrong places.
 
 ``misfit_sigmas`` estimates, per class, the spread of the labelled cells' means around the learned curve that
 the shadowing does not account for: b_z^2 = sum_i n_i ((m_i - psi_i)^2 - sigma_z^2 / n_i) / sum_i n_i over the
 cells of class z (n_i measurements with mean m_i; E[(m_i - psi_i)^2] = bias_i^2 + sigma_z^2 / n_i), floored at
 0. ``with_misfit_sigmas`` returns the channel with sigma_z^2 + b_z^2 as its sigmas, for localization
 (``joint.misfit_sigma``); the learned world keeps the known sigmas (its expected rates model the shadowing).
-Measured with the anchors-only channel on ``paper-raytraced`` (5 random flights, seeds 0-4, 20 estimates):
-median localization error 6.0 m -> 2.5 m, estimates beyond 10 m 9 -> 5; on the segmented paper scenario the
-misfit is 0-0.3 dB and the estimates are unchanged (seeds 0-2).
+On a ray-traced truth this more than halves the median localization error; where the truth is the segmented
+model the misfit is near zero and the estimates are unchanged (measurements: docs/design.md#misfit-sigmas).
 """
 
 from __future__ import annotations
