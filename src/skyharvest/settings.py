@@ -180,7 +180,7 @@ def parse_settings(data, where: str = "settings") -> TrainConfig:
     if not isinstance(data, dict):
         raise SkyharvestError(f"{where}: settings must be a table (got {type(data).__name__})")
     data = dict(data)
-    unknown = [k for k in data if k not in _TOP and k not in {f.name for f in fields(TrainConfig)}]
+    unknown = [k for k in data if k not in {f.name for f in fields(TrainConfig)}]
     if unknown:
         known = ", ".join(f.name for f in fields(TrainConfig))
         raise SkyharvestError(f"{where}: {unknown[0]}: unknown key or section (known: {known})")

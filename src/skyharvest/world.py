@@ -9,7 +9,7 @@ estimated positions and a learned channel. The environment and the planner see o
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import cached_property
+from functools import cached_property, lru_cache
 
 import numpy as np
 
@@ -96,25 +96,22 @@ class Lattice:
 def _step_points(lat: Lattice, S: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The unique sample points of every step (U, 2), each step's S of them as indices (P, 5, S), and which
     steps stay on the lattice (P, 5); cached, read-only: every world drawn on one lattice shares them."""
-    key = (tuple(lat.start), tuple(lat.end), float(lat.step), tuple(lat.size), int(S))
-    hit = _STEP_POINTS.get(key)
-    if hit is None:
-        valid = lat.neighbor >= 0  # (P, 5)
-        # Sample points on a (P, 5, S) grid of lattice offsets, in units of step/S, so shared points match:
-        # sample s of a step sits at v + (s/S) a.
-        sub = lat.ij[:, None, None, :] * S + ACTIONS[None, :, None, :] * np.arange(1, S + 1)[None, None, :, None]
-        sub = np.where(valid[..., None, None], sub, lat.ij[:, None, None, :] * S)
-        keys, point_index = np.unique(sub.reshape(-1, 2), axis=0, return_inverse=True)
-        hit = (point_index.reshape(valid.shape + (S,)), np.asarray(lat.start) + keys * (lat.step / S), valid)
-        for a in hit:
-            a.setflags(write=False)
-        if len(_STEP_POINTS) >= 16:
-            _STEP_POINTS.pop(next(iter(_STEP_POINTS)))
-        _STEP_POINTS[key] = hit
-    return hit
+    return _step_points_of(tuple(lat.start), tuple(lat.end), float(lat.step), tuple(lat.size), int(S))
 
 
-_STEP_POINTS: dict = {}
+@lru_cache(maxsize=16)
+def _step_points_of(start, end, step, size, S):
+    lat = Lattice(start, end, step, size)
+    valid = lat.neighbor >= 0  # (P, 5)
+    # Sample points on a (P, 5, S) grid of lattice offsets, in units of step/S, so shared points match:
+    # sample s of a step sits at v + (s/S) a.
+    sub = lat.ij[:, None, None, :] * S + ACTIONS[None, :, None, :] * np.arange(1, S + 1)[None, None, :, None]
+    sub = np.where(valid[..., None, None], sub, lat.ij[:, None, None, :] * S)
+    keys, point_index = np.unique(sub.reshape(-1, 2), axis=0, return_inverse=True)
+    out = (point_index.reshape(valid.shape + (S,)), np.asarray(lat.start) + keys * (lat.step / S), valid)
+    for a in out:
+        a.setflags(write=False)
+    return out
 
 
 class World:

@@ -69,8 +69,7 @@ class ModelAidedDQN(DQNMethod):
         if self.explore_plan is not None:
             self.ctx.fly_plan(self.explore_plan, on_step)
         elif e == 1 and m.first_flight == "random-safe":
-            rng = np.random.default_rng([self.ctx.seed, 2])
-            self.ctx.fly_real(lambda o: rng.choice(np.flatnonzero(self.ctx.real_env.safe_action_mask())), on_step)
+            self.ctx.fly_random_safe(np.random.default_rng([self.ctx.seed, 2]), on_step)
         else:
             self.ctx.fly_real(lambda o: agent.greedy(self.encoder(o)[None])[0], on_step)
         # 2) Learning the environment: channel and localization (lines 16-18).

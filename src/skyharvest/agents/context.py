@@ -5,6 +5,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Protocol
 
+import numpy as np
+
 from ..env import DataHarvestEnv
 from ..planner import optimal_plan
 from ..safety import SafetyController
@@ -45,6 +47,10 @@ class RunContext:
             chosen.append(a)
             obs = next_obs
         return chosen
+
+    def fly_random_safe(self, rng: np.random.Generator, on_step=None) -> list[int]:
+        """One real-world episode choosing uniformly among the safe actions (the controller never overrides)."""
+        return self.fly_real(lambda o: rng.choice(np.flatnonzero(self.real_env.safe_action_mask())), on_step)
 
     def fly_plan(self, plan: list[int], on_step=None) -> list[int]:
         """One real-world episode flying a fixed action sequence (a DP plan: always safe)."""

@@ -34,7 +34,7 @@ class ModelAidedPlanning:
         self.info = {"explored": self.plan is not None and self.explore_plan is not None}
         log = self.world_model.log_step(e)
         if self.plan is None:
-            self.ctx.fly_real(lambda o: self.rng.choice(np.flatnonzero(self.ctx.real_env.safe_action_mask())), log)
+            self.ctx.fly_random_safe(self.rng, log)
         else:
             self.ctx.fly_plan(self.explore_plan if self.explore_plan is not None else self.plan, log)
         self._learn()

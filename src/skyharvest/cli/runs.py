@@ -72,6 +72,8 @@ def _run_train(args) -> int:
             errs = ", ".join(f"{e:.2f}" for e in result.localization_error_m)
             print(f"localization error of unknown nodes [m]: {errs}")
     return 0
+
+
 # ---- config ---------------------------------------------------------------------------------------
 def _add_config(sub) -> None:
     p = sub.add_parser("config", help="print the default training settings as TOML (edit, pass to --config)",
@@ -85,6 +87,8 @@ def _run_config(args) -> int:
 
     sys.stdout.write(settings_to_toml(TrainConfig()))
     return 0
+
+
 # ---- sweep ----------------------------------------------------------------------------------------
 def _add_sweep(sub) -> None:
     p = sub.add_parser(
@@ -121,6 +125,8 @@ def _run_sweep(args) -> int:
     print(f"sweep {args.out}: {counts['total']} runs, {counts['skipped']} already finished, "
           f"{counts['ok']} ran, {counts['error']} failed")
     return 1 if counts["error"] else 0
+
+
 # ---- report ---------------------------------------------------------------------------------------
 def _add_report(sub) -> None:
     p = sub.add_parser("report", help="figures and tables from a sweep directory",
@@ -140,6 +146,8 @@ def _run_report(args) -> int:
     for name, path in written.items():
         print(f"{name}: {path}")
     return 0
+
+
 # ---- reproduce ------------------------------------------------------------------------------------
 def _add_reproduce(sub) -> None:
     p = sub.add_parser("reproduce", help="the paper's comparison in one command, then the report",

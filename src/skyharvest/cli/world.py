@@ -49,6 +49,8 @@ def _run_oracle(args) -> int:
         if args.plot:
             print(f"figure: {args.plot}")
     return 0
+
+
 # ---- city -----------------------------------------------------------------------------------------
 _GENERATOR_OPTIONS = ("seed", "block", "street", "lots", "height_scale", "height_range", "fill")
 _GEOJSON_OPTIONS = ("crs", "height_key", "levels_key", "resolution", "default_height")
@@ -150,6 +152,8 @@ def _run_city_generator(args, save_city) -> int:
     print(f"wrote {args.out}: {len(city.boxes)} buildings, {city.size[0]:g} x {city.size[1]:g} m, "
           f"heights {city.boxes[:, 4].min():.1f}-{city.max_height:.1f} m")
     return 0
+
+
 # ---- scenarios ------------------------------------------------------------------------------------
 def _add_scenarios(sub) -> None:
     p = sub.add_parser(

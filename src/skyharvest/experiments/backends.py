@@ -53,12 +53,16 @@ class LocalBackend:
             delayed(run_one)(spec, out_dir, config, tensorboard) for spec in specs)
 
 
-def make_backend(name: str, jobs: int = 1, ray_address: str | None = None) -> Backend:
-    """The backend called ``name`` (one of ``BACKENDS``) with ``jobs`` parallel runs."""
+def check_backend(backend, jobs: int) -> None:
+    """Refuse a job count below 1, or a backend name not in ``BACKENDS`` (a backend object is its own
+    business): called before a sweep writes anything."""
     if jobs < 1:
         raise SkyharvestError(f"`jobs` must be >= 1 (got {jobs})")
-    if name == "local":
-        return LocalBackend(jobs)
-    if name == "ray":
-        return RayBackend(jobs, ray_address)
-    raise SkyharvestError(f"`backend` must be {' or '.join(BACKENDS)} (got {name!r})")
+    if isinstance(backend, str) and backend not in BACKENDS:
+        raise SkyharvestError(f"`backend` must be {' or '.join(BACKENDS)} (got {backend!r})")
+
+
+def make_backend(name: str, jobs: int = 1, ray_address: str | None = None) -> Backend:
+    """The backend called ``name`` (one of ``BACKENDS``) with ``jobs`` parallel runs."""
+    check_backend(name, jobs)
+    return LocalBackend(jobs) if name == "local" else RayBackend(jobs, ray_address)

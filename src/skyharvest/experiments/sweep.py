@@ -23,7 +23,7 @@ from pathlib import Path
 
 from .._io import atomic_write_json, read_json_object
 from ..errors import SkyharvestError
-from .backends import BACKENDS, Backend, make_backend
+from .backends import Backend, check_backend, make_backend
 from .run import RunSpec, run_one  # noqa: F401 - run_one re-exported: callers import both from here
 
 MANIFEST = "manifest.json"
@@ -119,10 +119,7 @@ def sweep(scenarios: list[str], methods: list[str], seeds: int | list[int], real
 
     ``backend``: "local" or "ray" (with ``jobs`` parallel runs, ``ray_address`` for "ray"), or a backend
     object (``backends.Backend``; then ``jobs`` and ``ray_address`` are its own business)."""
-    if jobs < 1:
-        raise SkyharvestError(f"`jobs` must be >= 1 (got {jobs})")
-    if isinstance(backend, str) and backend not in BACKENDS:
-        raise SkyharvestError(f"`backend` must be {' or '.join(BACKENDS)} (got {backend!r})")
+    check_backend(backend, jobs)
     todo, cfg, counts = prepare_sweep(scenarios, methods, seeds, real_episodes, out, config)
     if not todo:
         return counts
@@ -173,7 +170,7 @@ def prepare_sweep(scenarios: list[str], methods: list[str], seeds: int | list[in
         raise SkyharvestError("`seeds` must be >= 1")
     for s in scenarios:
         load_scenario(s)  # validate every scenario before any run starts
-    episodes = parse_real_episodes(real_episodes if isinstance(real_episodes, dict) else str(real_episodes), methods)
+    episodes = parse_real_episodes(real_episodes, methods)
     cfg = TrainConfig.from_dict(config or {}).to_dict()
     runs = plan_runs(scenarios, methods, seeds, episodes)
     out = Path(out)
