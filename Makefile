@@ -6,7 +6,7 @@ STAMP   := $(VENV)/.installed
 TORCH   := torch==2.13.0
 TEST_WORKERS ?= 2
 
-.PHONY: setup llvm demo test mutate bench bench-learn bench-agents bench-map bench-sweep bench-suite bench-generalize bench-raytraced study-raytraced bench-all clean
+.PHONY: setup llvm demo test mutation-sample bench bench-learn bench-agents bench-map bench-sweep bench-suite bench-generalize bench-raytraced study-raytraced bench-all clean
 
 setup: $(STAMP)
 
@@ -35,13 +35,13 @@ demo: setup
 test: setup             # the suite on TEST_WORKERS processes (pytest-xdist; one per core here), a file per worker
 	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile
 
-# Mutation testing ([tool.mutmut] in pyproject.toml); hours of CPU for every module: MUTANTS="glob ..." picks
-# mutants by name (e.g. MUTANTS="skyharvest.vector_env*"), results in mutants/ (`mutmut results`).
-MUTANTS ?=
-mutate: setup
-	$(BIN)/python -c "import mutmut" 2>/dev/null || $(BIN)/python -m pip install --quiet "mutmut>=3.8,<4"
-	env -u PYTHONPATH nice -n 10 $(BIN)/mutmut run --max-children 2 $(MUTANTS)
-	$(BIN)/mutmut export-cicd-stats 2>/dev/null || true
+# Mutation sample (tools/mutation_sample.py): 3 mutants drawn from every module (seeded), each run against the
+# tests that execute its line (a coverage map built by one run of the suite); ~30-60 min on 2 cores.
+# Verdicts per module in benchmarks/results/mutation_sample.json. MUTATION_ARGS="--only learn/log.py" picks modules.
+MUTATION_ARGS ?=
+mutation-sample: setup
+	$(BIN)/python -c "import pytest_cov" 2>/dev/null || $(BIN)/python -m pip install --quiet "pytest-cov>=5"
+	nice -n 10 $(BIN)/python tools/mutation_sample.py --build-map $(MUTATION_ARGS)
 
 # Planted one-line bugs (tools/planted_bugs.py), each alone in a scratch copy: the tests must catch every one
 # (~5 min); verdicts in benchmarks/results/planted_bugs.json. PLANTED_ARGS="--only penalty" picks bugs by name.

@@ -85,3 +85,14 @@ def test_simulated_episodes_in_parallel_each_count(tiny):
     vec = VectorHarvest(world, 3, 1.0, "expected", np.random.default_rng(0))
     t = train_in_world(agent, vec, 11, ReplayBuffer(1000, 3), [], 4, enc)
     assert t == 4 + 11 and len(syncs) == 15 // N_TARGET - 4 // N_TARGET
+
+
+def test_sim_gap_is_the_relative_shortfall_and_zero_when_nothing_can_be_collected():
+    """sim_gap = 1 - value / optimum, clipped at 0; a world whose optimum collects nothing has no gap (the greedy
+    flight cannot do worse than nothing), so simulated training counts as converged there."""
+    # catches: algorithm1.py `... if optimum > 0 else 0.0` -> `else 1.0` (a data-less world never converges)
+    from skyharvest.agents.algorithm1 import sim_gap
+
+    assert sim_gap(0.0, 0.0) == 0.0
+    assert sim_gap(3.0, 4.0) == pytest.approx(0.25)
+    assert sim_gap(4.0 + 1e-12, 4.0) == 0.0  # rounding above the optimum is no negative gap

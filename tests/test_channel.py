@@ -66,3 +66,15 @@ def test_kernel_quadrature_matches_numpy_reference(order):
     assert np.isscalar(expected_rate(-80.0, 3.0, RADIO)) or np.ndim(expected_rate(-80.0, 3.0, RADIO)) == 0
     assert float(expected_rate(-80.0, 3.0, RADIO)) == pytest.approx(float(expected_rate_reference(-80.0, 3.0, RADIO)),
                                                                   rel=1e-14)
+
+
+@pytest.mark.parametrize("order", [7, 8, 9, 16, 17])
+def test_kernel_quadrature_is_bit_identical_to_the_numpy_reference_at_the_unroll_edges(order):
+    """expected_rate promises numpy's operations in numpy's order, pairwise sum included: equal to the last bit
+    (not only to 1e-14) on both sides of the 8-way unroll, so a learned world does not depend on which form ran."""
+    # catches: channel.py `if m < 8:` -> `m <= 8` (8 terms summed one by one: ~40 % of the values differ in the last
+    # bits, within the rtol=1e-14 above)
+    rng = np.random.default_rng(100 + order)
+    mu = rng.uniform(-170.0, -30.0, (200, 7))
+    sd = rng.uniform(0.0, 9.0, (1, 7))
+    np.testing.assert_array_equal(expected_rate(mu, sd, RADIO, order), expected_rate_reference(mu, sd, RADIO, order))

@@ -195,7 +195,7 @@ def test_checkpoint_of_ours_with_a_broken_state_is_refused(sc, partial_run, tmp_
     torch.save(raw, out / CHECKPOINT)
     with pytest.raises(SkyharvestError) as exc:
         train(sc, "dqn", 0, 3, CFG, out=out, resume=True)
-    assert "corrupt checkpoint (KeyError" in _one_line(exc)
+    assert _one_line(exc) == f"{out / CHECKPOINT}: runner: missing field 'real_buffer'"
 
 
 # ---- compatibility checks on resume ---------------------------------------------------------------------
@@ -261,7 +261,8 @@ def test_a_measurement_log_with_pickled_objects_never_runs(sc, tmp_path):
     np.savez(path, **{**good, "gain_db": np.array([Evil(marker)], dtype=object)})
     with pytest.raises(LearningError) as exc:
         MeasurementLog.load(path)
-    assert "unreadable (Object arrays cannot be loaded" in _one_line(exc) and not marker.exists()
+    msg = _one_line(exc)
+    assert str(path) in msg and "gain_db" in msg and not marker.exists()  # refused naming the field, never run
 
 
 @pytest.mark.parametrize("name, reader", [("config.toml", "config"), ("city.json", "city"),
@@ -286,3 +287,42 @@ def test_training_settings_errors_name_their_file_and_section():
         with pytest.raises(SkyharvestError) as exc:
             parse_settings({section: {"nope": 1}}, where="config run.toml")
         assert _one_line(exc).startswith(f"config run.toml: {section}.nope: unknown key")
+
+
+# ---- crafted values: the whole state is checked before any of it is restored -----------------------------
+def test_a_refused_state_restores_nothing(sc, partial_run, tmp_path):
+    """The last field checked is wrong: the runner still holds its fresh state (nothing restored first)."""
+    from skyharvest.agents.checkpoint import load_checkpoint
+    from skyharvest.agents.context import RunContext
+    from skyharvest.agents.registry import make_method
+    from skyharvest.agents.train import RunResult
+
+    state = read_checkpoint(partial_run / CHECKPOINT)
+    state["estimated_positions"] = [[1.0, 2.0]]  # a dqn run estimates nothing
+    path = tmp_path / CHECKPOINT
+    torch.save(to_data(state), path)
+    ctx = RunContext(sc, 0, CFG)
+    runner = make_method("dqn", ctx)
+    fresh = {k: v.clone() for k, v in runner.agent.q.state_dict().items()}
+    result = RunResult("dqn", 0, ctx.optimum)
+    with pytest.raises(SkyharvestError) as exc:
+        load_checkpoint(path, runner, ctx, result, "dqn", 0, 3, CFG)
+    assert _one_line(exc) == f"{path}: estimated_positions: a list, but the method estimates nothing"
+    assert all(torch.equal(v, fresh[k]) for k, v in runner.agent.q.state_dict().items())
+    assert len(runner.real_buffer) == 0 and runner.t == 0 and result.curve == []
+
+
+@pytest.mark.parametrize("field, value, text", [
+    ("t", 3, "runner.t: value 3 outside 2..2"),  # a baseline ticks once per real episode
+    ("t", 2.0, "runner.t: 2.0 is not an integer"),
+    ("done", -1, "done: value -1 outside 1..3"),
+])
+def test_counters_of_a_baseline_must_match_its_episodes(sc, partial_run, tmp_path, field, value, text):
+    state = read_checkpoint(partial_run / CHECKPOINT)
+    (state["runner"] if field == "t" else state)[field] = value
+    out = tmp_path / "run"
+    out.mkdir()
+    torch.save(to_data(state), out / CHECKPOINT)
+    with pytest.raises(SkyharvestError) as exc:
+        train(sc, "dqn", 0, 3, CFG, out=out, resume=True)
+    assert _one_line(exc) == f"{out / CHECKPOINT}: {text}"

@@ -90,14 +90,14 @@ def test_a_failed_save_leaves_no_file_and_no_partial_write(tmp_path, monkeypatch
         raise OSError("No space left on device")
 
     monkeypatch.setattr(Path, "write_text", half_write)
-    with pytest.raises(OSError):
+    with pytest.raises((OSError, SkyharvestError), match="city.json"):  # the target named, not a temporary
         save_city(new, path)
     assert list(tmp_path.iterdir()) == []  # neither the target nor a temporary
     monkeypatch.undo()
     save_city(old, path)
     before = path.read_bytes()
     monkeypatch.setattr(Path, "write_text", half_write)
-    with pytest.raises(OSError):
+    with pytest.raises((OSError, SkyharvestError)):
         save_city(new, path, overwrite=True)
     monkeypatch.undo()
     assert path.read_bytes() == before  # the old file is intact, not half replaced
@@ -178,11 +178,11 @@ def test_bad_city_dict_names_the_key():
 def test_missing_or_unreadable_city_file(tmp_path):
     with pytest.raises(ScenarioError, match="not found"):
         load_city(tmp_path / "nope.json")
-    with pytest.raises(ScenarioError, match="not readable"):
+    with pytest.raises(ScenarioError, match=r": unreadable \(a directory\)$"):
         load_city(tmp_path)  # a directory
     bad = tmp_path / "latin1.json"
     bad.write_bytes(b'{"name": "caf\xe9"}')
-    with pytest.raises(ScenarioError, match="not readable"):
+    with pytest.raises(ScenarioError, match=r"unreadable \(not UTF-8 text"):
         load_city(bad)
 
 
@@ -360,3 +360,151 @@ def test_inside_building_is_the_open_interior_below_the_roof():
     assert city.inside_building(np.array([20.0, 30.0]), z=11.9).tolist() == [True]
     assert city.inside_building(np.array([20.0, 30.0]), z=12.0).tolist() == [False]
     assert city.inside_map(np.array([[0, 0], [100, 120], [100.1, 5], [-1, 5]])).tolist() == [True, True, False, False]
+
+
+# ---------------------------------------------------------------------------------------------------
+# Limits: a city that validates can be gridded, meshed and written back.
+# ---------------------------------------------------------------------------------------------------
+def _load(tmp_path, data) -> str:
+    path = tmp_path / "c.json"
+    path.write_text(json.dumps(data))
+    with pytest.raises(ScenarioError) as info:
+        load_city(path)
+    msg = str(info.value)
+    assert "\n" not in msg and msg.startswith(f"city file {path}: "), msg
+    return msg
+
+
+@pytest.mark.parametrize("key, value, words", [
+    ("x_max", 1e12, ["buildings[0].x_max", "coordinate limit of 1e+07 m"]),
+    ("x_min", -1e12, ["buildings[0].x_min", "coordinate limit"]),
+    # the map is 100 x 120 (not square): x may reach 200, y 240; the bounds are per axis
+    ("x_max", 201.0, ["buildings[0].x_max", "too far outside the map", "x = -100 .. 200 m"]),
+    ("y_max", 241.0, ["buildings[0].y_max", "y = -120 .. 240 m"]),
+    ("x_min", -101.0, ["buildings[0].x_min", "x = -100 .. 200 m"]),
+    ("x_max", 10.005, ["buildings[0].x_max", "at least 0.01 m"]),
+    ("height", 1000.5, ["buildings[0].height", "between 0.01 and 1000 m"]),
+    ("height", 0.005, ["buildings[0].height"]),
+])
+def test_buildings_beyond_the_limits_are_refused(tmp_path, key, value, words):
+    msg = _load(tmp_path, _city_dict(buildings=[_building(**{key: value})]))
+    for w in words:
+        assert w in msg, (w, msg)
+
+
+@pytest.mark.parametrize("key, value", [("x_max", 200.0), ("y_max", 240.0), ("x_min", -100.0), ("y_min", -120.0),
+                                        ("x_max", 10.01), ("height", 1000.0), ("height", 0.01)])
+def test_buildings_at_the_limits_are_accepted(tmp_path, key, value):
+    path = tmp_path / "c.json"
+    path.write_text(json.dumps(_city_dict(buildings=[_building(**{key: value})])))
+    assert load_city(path).boxes[0, ("x_min", "y_min", "x_max", "y_max", "height").index(key)] == value
+
+
+@pytest.mark.parametrize("size, ok", [([100_000.0, 5.0], True), ([100_000.5, 5.0], False), ([5.0, 1e9], False),
+                                      ([0.01, 3.0], True), ([0.005, 3.0], False)])
+def test_city_sides_are_bounded(tmp_path, size, ok):
+    data = _city_dict(size=size, buildings=[])
+    if ok:
+        path = tmp_path / "c.json"
+        path.write_text(json.dumps(data))
+        assert load_city(path).size == tuple(size)
+    else:
+        assert "size: each side must be between 0.01 and 100000 m" in _load(tmp_path, data)
+
+
+def test_too_many_buildings_and_non_string_metadata(tmp_path, monkeypatch):
+    from skyharvest import limits
+
+    monkeypatch.setattr(limits, "MAX_BUILDINGS", 2)
+    city_from_dict(_city_dict())  # two: at the limit
+    assert "3 buildings, over the limit of 2" in _load(tmp_path, _city_dict(buildings=[_building()] * 3))
+    monkeypatch.undo()
+    assert "description: must be a string" in _load(tmp_path, _city_dict(description={"a": [1]}))
+
+
+def test_special_oversized_and_deep_city_files_are_refused_without_blocking(tmp_path, monkeypatch):
+    import os
+
+    fifo = tmp_path / "fifo.json"
+    os.mkfifo(fifo)
+    with pytest.raises(ScenarioError, match=r"fifo.json: unreadable \(not a regular file"):
+        load_city(fifo)  # a blocking open would hang here
+    deep = tmp_path / "deep.json"
+    deep.write_text('{"name": "x", "size": [1, 1], "buildings": ' + "[" * 70 + "]" * 70 + "}")
+    with pytest.raises(ScenarioError, match="nested deeper than 64 levels"):
+        load_city(deep)
+    from skyharvest import limits
+
+    ok = tmp_path / "ok.json"
+    ok.write_text(json.dumps(_city_dict()))
+    monkeypatch.setattr(limits, "MAX_TEXT_FILE_BYTES", ok.stat().st_size - 1)
+    with pytest.raises(ScenarioError, match="over the limit of"):
+        load_city(ok)
+
+
+@pytest.mark.parametrize("kw, name", [
+    (dict(size=(1e9, 800.0)), "size"),  # the grid loop would run for hours
+    (dict(block=(1e-300, 100.0)), "block"),  # x0 + block == x0: the loop would never end
+    (dict(block=(80.0, 0.015), lots=(2, 2)), "block"),  # lots of 7.5 mm
+    (dict(lots=(10**9, 2)), "lots"),
+    (dict(lots=(2.0, 2)), "lots"),
+    (dict(street=float("nan")), "street"),
+    (dict(street=-1.0), "street"),
+    (dict(fill=1.5), "fill"),
+    (dict(height_scale=1e300), "height_scale"),
+    (dict(height_range=(30.0, 10.0)), "height_range"),
+    (dict(height_range=(5.0, 2000.0)), "height_range"),
+    (dict(seed=-1), "seed"),
+    (dict(size=(100_000.0, 100_000.0)), "size"),  # ~3e6 lots, over MAX_BUILDINGS
+])
+def test_generator_refuses_arguments_that_would_hang_naming_the_parameter(kw, name):
+    import time
+
+    t = time.perf_counter()
+    with pytest.raises(ScenarioError) as info:
+        generate_city(**kw)
+    assert time.perf_counter() - t < 1.0
+    msg = str(info.value)
+    assert msg.startswith(f"`{name}`") and "\n" not in msg, msg
+
+
+def test_generator_leaves_out_a_sliver_block_and_its_city_file_reads_back(tmp_path):
+    # 620.005 m: the far block would be 5 mm wide, its two lots 2.5 mm; the 620 m city has no such block.
+    sliver, plain = generate_city((620.005, 330.0), seed=2), generate_city((620.0, 330.0), seed=2)
+    np.testing.assert_array_equal(sliver.boxes, plain.boxes)
+    save_city(sliver, tmp_path / "s.json")
+    np.testing.assert_array_equal(load_city(tmp_path / "s.json").boxes, sliver.boxes)
+
+
+def test_the_largest_generated_city_within_the_limits_is_built():
+    city = generate_city((2000.0, 1500.0), block=(10.0, 8.0), street=2.0, lots=(2, 2))
+    nx, ny = len(_blocks(2000.0, 10.0, 2.0)), len(_blocks(1500.0, 8.0, 2.0))
+    assert len(city.boxes) == nx * ny * 4 == 167 * 150 * 4  # x: blocks start at 2, 14, ..., 1994 (cut to 6 m)
+
+
+@pytest.mark.parametrize("kw", GEN_CASES + [dict(size=(620.005, 330.0), seed=2), dict(size=(19.0, 50.0), street=20.0)])
+def test_the_buildings_bound_is_an_upper_bound_and_tight_within_one_block_per_axis(kw):
+    from skyharvest.city import generated_buildings_bound
+
+    full = {**kw, "fill": 1.0}
+    n = len(generate_city(**full).boxes)
+    block, street, lots = kw.get("block", (80.0, 100.0)), kw.get("street", 20.0), kw.get("lots", (2, 2))
+    bound = generated_buildings_bound(kw["size"], block, street, lots)
+    bx, by = len(_blocks(kw["size"][0], block[0], street)), len(_blocks(kw["size"][1], block[1], street))
+    assert n <= bound <= (bx + 1) * (by + 1) * lots[0] * lots[1]
+
+
+@pytest.mark.parametrize("scale, lo, hi", [(0.5, 5.0, 40.0), (1.0, 30.0, 31.0), (0.01, 5.0, 5.5)])
+def test_truncated_rayleigh_far_in_the_tail_is_not_all_at_the_top(scale, lo, hi):
+    # Given x > lo, x^2 - lo^2 is exponential with mean 2 scale^2 (hand-derived from the density), so the
+    # conditional CDF is (1 - exp(-(x^2 - lo^2) / 2s^2)) / (1 - exp(-(hi^2 - lo^2) / 2s^2)), no rounding to 1.
+    x = truncated_rayleigh(np.random.default_rng(8), scale, lo, hi, 20_000)
+    assert np.all(x >= lo) and np.all(x <= hi)
+
+    def cdf(v):
+        return -np.expm1(-(np.asarray(v) ** 2 - lo**2) / (2 * scale**2)) / -np.expm1(-(hi**2 - lo**2) / (2 * scale**2))
+
+    assert stats.kstest(x, cdf).pvalue > 1e-3
+    assert np.median(x) < lo + 2 * scale**2 / lo  # near the bottom (the old sampler gave hi for every draw)
+    city = generate_city((300.0, 300.0), height_scale=scale, height_range=(lo, hi))
+    assert city.boxes[:, 4].max() < hi

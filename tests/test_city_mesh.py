@@ -129,3 +129,64 @@ def test_eurecom_mesh_volume_matches_a_fine_sampling():
     assert abs(volume - mc) < 4 * sd
     naive = ((b[:, 2] - b[:, 0]) * (b[:, 3] - b[:, 1]) * b[:, 4]).sum()
     assert naive > volume + 10 * sd  # overlaps are really there: summing boxes would count them twice
+
+
+def _area_by_normal(v, f):
+    """Total triangle area per outward axis direction ('+x', '-y', ...), computed from the triangles."""
+    a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+    cross = np.cross(b - a, c - a)
+    out = Counter()
+    for n in cross:
+        ax = int(np.argmax(np.abs(n)))
+        out[("+" if n[ax] > 0 else "-") + "xyz"[ax]] += 0.5 * float(np.linalg.norm(n))
+    return out
+
+
+def test_walls_of_a_non_square_box_face_their_own_axes():
+    """A 10 m (x) by 4 m (y) by 7 m box at (2, 1) on a 40 x 15 map: walls facing x are 4 x 7, facing y 10 x 7;
+    a mesher reading x for y gives 10 x 7 on the x walls and fails here."""
+    v, f = city_mesh(_city([[2, 1, 12, 5, 7]], size=(40.0, 15.0)))
+    areas = _area_by_normal(v, f)
+    assert areas == pytest.approx({"+x": 28.0, "-x": 28.0, "+y": 70.0, "-y": 70.0, "+z": 40.0})
+    assert v[:, 0].min() == 2 and v[:, 0].max() == 12 and v[:, 1].min() == 1 and v[:, 1].max() == 5
+    gv, _ = ground_mesh(_city([[2, 1, 12, 5, 7]], size=(40.0, 15.0)), margin=3.0)
+    assert (gv[:, 0].min(), gv[:, 0].max(), gv[:, 1].min(), gv[:, 1].max()) == (-3, 43, -3, 18)
+
+
+def test_an_l_shaped_cluster_of_unequal_heights():
+    # a 6 x 2 x 5 bar along x, and a 2 x 4 x 3 bar along y on its east end: the lower roof meets the wall
+    boxes = [[0, 0, 6, 2, 5], [4, 2, 6, 6, 3]]
+    v, f = city_mesh(_city(boxes, size=(8.0, 7.0)))
+    areas = _area_by_normal(v, f)
+    # +y: the bar's north wall west of the L (4 x 5), its part above the low roof (2 x 2), the low bar's end (2 x 3)
+    assert areas == pytest.approx({"-y": 6 * 5, "+y": 4 * 5 + 2 * 2 + 2 * 3, "-x": 2 * 5 + 4 * 3,
+                                   "+x": 2 * 5 + 4 * 3, "+z": 12 + 8})
+
+
+def test_large_cities_cluster_through_the_r_tree_as_the_dense_comparison_does(monkeypatch):
+    import skyharvest.city_mesh as cm
+
+    rng = np.random.default_rng(3)
+    xy = rng.uniform(0, 2000, (3000, 2)) * [1.0, 0.4]  # a non-square map: 2000 x 800
+    wd = rng.integers(1, 30, (3000, 2))
+    boxes = np.column_stack([xy, xy + wd, rng.uniform(3, 30, 3000)])
+    boxes[:5, :4] = [[0, 0, 10, 10], [10, 10, 20, 20], [30, 0, 40, 10], [40, 0, 50, 10], [60, 0, 70, 10]]  # corner,
+    # edge and separate contacts (the closed footprints: a shared corner joins a cluster)
+    via_tree = sorted(tuple(g.tolist()) for g in box_clusters(boxes))
+    monkeypatch.setattr(cm, "_DENSE", 10**9)
+    dense = sorted(tuple(g.tolist()) for g in box_clusters(boxes))
+    assert via_tree == dense and len(dense) > 100
+    assert any({0, 1} <= set(g) for g in dense) and any({2, 3} <= set(g) for g in dense)
+
+
+def test_a_cluster_too_big_to_grid_is_refused_in_one_line(monkeypatch):
+    from skyharvest import limits
+    from skyharvest.errors import ScenarioError
+
+    # ten overlapping boxes of distinct heights: grids of 20 x, 20 y and 11 z coordinates -> 19 * 19 * 10 cells
+    boxes = [[i, i, 20 + i, 20 + i, 1 + i] for i in range(10)]
+    monkeypatch.setattr(limits, "MAX_MESH_CELLS", 19 * 19 * 10 - 1)
+    with pytest.raises(ScenarioError, match=r"^city mesh: a cluster of 10 touching buildings needs 3610 grid cells"):
+        city_mesh(_city(boxes, size=(40.0, 40.0)))
+    monkeypatch.setattr(limits, "MAX_MESH_CELLS", 19 * 19 * 10)
+    city_mesh(_city(boxes, size=(40.0, 40.0)))

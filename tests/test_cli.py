@@ -101,4 +101,39 @@ def test_library_parameter_names_become_the_flags_the_user_typed():
 def test_train_error_names_the_flag(capsys, tmp_path):
     assert main(["train", "paper", "--method", "dqn", "--real-episodes", "0", "--quiet"]) == 2
     err = capsys.readouterr().err.strip()
-    assert err == "skyharvest: error: --real-episodes must be >= 1 (got 0)"
+    assert err == "skyharvest: error: --real-episodes must be a whole number 1..10,000,000 (got 0)"
+
+
+def test_sweep_without_methods_is_a_usage_error_that_writes_nothing(tmp_path, capsys):
+    """`sweep` has no default method list: leaving out --methods is argparse's usage error (exit 2, one line
+    naming the flag), before anything is created."""
+    # catches: cli/runs.py `p.add_argument("--methods", required=True, ...)` -> `required=False` (None.split:
+    # a traceback)
+    out = tmp_path / "sw"
+    with pytest.raises(SystemExit) as exc:
+        main(["sweep", "paper", "--seeds", "1", "--real-episodes", "1", "--out", str(out)])
+    assert exc.value.code == 2
+    assert capsys.readouterr().err.splitlines()[-1] == (
+        "skyharvest sweep: error: the following arguments are required: --methods")
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("failed, rc", [(0, 0), (2, 1)])
+def test_reproduce_exit_code_says_whether_every_run_finished(tmp_path, capsys, monkeypatch, failed, rc):
+    """`reproduce` exits 0 when every run finished and 1 when some failed (as `sweep` does), after printing the
+    counts and the report. The sweep itself (minutes) is replaced by a stand-in with those counts."""
+    # catches: cli/runs.py `return 1 if c["error"] else 0` -> `else 1` (a clean reproduction reported as failed)
+    import skyharvest.experiments.reproduce as rep
+
+    def fake(out, **kw):
+        (Path(out) / "report").mkdir(parents=True)
+        (Path(out) / "report" / "summary.md").write_text("# summary\n")
+        return {"counts": {"total": 4, "skipped": 1, "ok": 3 - failed, "error": failed},
+                "report": {"summary_md": str(Path(out) / "report" / "summary.md")}}
+
+    monkeypatch.setattr(rep, "reproduce", fake)
+    out = tmp_path / "r"
+    assert main(["reproduce", "--quick", "--out", str(out), "--quiet"]) == rc
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0] == f"reproduce {out}: 4 runs (1 already finished, {3 - failed} ran, {failed} failed)"
+    assert lines[1:] == ["# summary", f"summary_md: {out / 'report' / 'summary.md'}"]

@@ -112,3 +112,13 @@ def test_sampled_mean_reward_matches_expected(paper_world):
     p = paper_world.lattice.start_index
     rewards = np.array(rewards)
     assert rewards.mean() == pytest.approx(paper_world.step_data[p, 0], abs=4 * rewards.std() / np.sqrt(3000))
+
+
+def test_reset_info_reports_the_start_and_the_full_battery(env):
+    """reset's info, like step's: the position in metres and the battery left in move steps, here the paper
+    scenario's start (100, 100) and its full 20-step battery; one move then leaves 19."""
+    # catches: env.py reset `"battery": self._b / 2` -> `self._b / 3` (half-steps converted wrongly)
+    _, info = env.reset(seed=0)
+    assert tuple(info["position"]) == (100.0, 100.0) and info["battery"] == 20.0
+    _, _, _, _, info = env.step(1)  # one move (east), as executed: info["action"] says so
+    assert info["action"] == 1 and info["battery"] == 19.0

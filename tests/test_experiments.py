@@ -163,3 +163,36 @@ def test_report_errors(tmp_path, capsys):
     (tmp_path / "runs").mkdir()
     assert main(["report", str(tmp_path)]) == 2
     assert "no finished runs" in capsys.readouterr().err
+
+
+def test_reproduce_runs_the_published_plan(monkeypatch, tmp_path):
+    """`reproduce` sweeps exactly the plan of the published study (README's table and the manifest in
+    benchmarks/results/reproduce/, written out here: the paper scenario, five methods, seeds 0..9, 300 real
+    episodes for the baselines, 20 for the model-aided methods); --quick takes 3 seeds (its help text), and both
+    plans give the two model-aided methods the same budget (they are compared episode for episode)."""
+    # catches: reproduce.py FULL `"seeds": 10` -> 11, FULL `"model-aided": 20` -> 21, QUICK `"model-aided-dp": 5` -> 6
+    import skyharvest.experiments.reproduce as rep
+
+    calls = []
+    monkeypatch.setattr(rep, "sweep", lambda scenarios, methods, seeds, episodes, out, **kw: calls.append(
+        (scenarios, list(methods), seeds, episodes)) or {"total": 0, "skipped": 0, "ok": 0, "error": 0})
+    monkeypatch.setattr(rep, "make_report", lambda out: {})
+    rep.reproduce(tmp_path / "full", progress=False)
+    rep.reproduce(tmp_path / "quick", quick=True, progress=False)
+    published = {"map-dqn": 300, "dqn": 300, "dqn-raw": 300, "model-aided": 20, "model-aided-dp": 20}
+    (scenarios, methods, seeds, episodes), quick = calls
+    assert (scenarios, methods, seeds, episodes) == (["paper"], list(published), 10, published)
+    assert quick[2] == 3 and quick[1] == methods
+    for plan in (episodes, quick[3]):
+        assert plan["model-aided"] == plan["model-aided-dp"]
+
+
+def test_one_real_episode_is_the_smallest_budget_in_every_form():
+    """1 real episode is a valid budget whether given as text, as METHOD=N or in a mapping; 0 is not."""
+    # catches: sweep.py (the mapping's check) `if n < 1:` -> `n < 2`
+    methods = ["dqn", "map-dqn"]
+    for given in ("1", "dqn=1,map-dqn=1", {"dqn": 1, "map-dqn": 1}):
+        assert parse_real_episodes(given, methods) == {"dqn": 1, "map-dqn": 1}
+    for given in ("0", "dqn=0,map-dqn=1", {"dqn": 0, "map-dqn": 1}):
+        with pytest.raises(SkyharvestError, match=r"^`real_episodes`: must be >= 1 \(got 0\)$"):
+            parse_real_episodes(given, methods)

@@ -5,6 +5,7 @@ the cache logic alone in milliseconds; test_raytracing.py does one round trip th
 """
 
 import json
+import os
 import pickle
 
 import numpy as np
@@ -119,50 +120,79 @@ def test_post_processing_settings_reuse_the_traced_maps(traced):
     assert traced == [2]
 
 
+def damage_deflate(raw: bytes, member: str) -> bytes:
+    """The archive with the first byte of ``member``'s deflate stream set to 0xFF (reserved block type 3:
+    zlib refuses it, "invalid block type")."""
+    import io
+    import struct
+    import zipfile
+
+    info = zipfile.ZipFile(io.BytesIO(raw)).getinfo(member)
+    assert info.compress_type == zipfile.ZIP_DEFLATED
+    n, e = struct.unpack("<HH", raw[info.header_offset + 26:info.header_offset + 30])
+    start = info.header_offset + 30 + n + e
+    return raw[:start] + b"\xff" + raw[start + 1:]
+
+
+def _members(f):
+    with np.load(f, allow_pickle=False) as z:
+        return {k: np.array(z[k]) for k in z.files}
+
+
+def _rewrite(f, compressed=False, **members):
+    with open(f, "wb") as fh:
+        (np.savez_compressed if compressed else np.savez)(fh, **members)
+
+
 def _corrupt_all(how):
     for f in cache_files():
+        m = _members(f)
         if how == "truncated":
             f.write_bytes(f.read_bytes()[:40])
         elif how == "garbage":
             f.write_bytes(b"not a zip file at all")
-        elif how == "wrong key":
-            with np.load(f, allow_pickle=False) as z:
-                data = np.array(z["data"])
-            key = json.loads(str(np.load(f, allow_pickle=False)["key"][()]))
+        elif how == "wrong key":  # checksum of the data still right: the key comparison must catch it
+            key = json.loads(str(m["key"][()]))
             key["node"] = [0.0, 0.0, 0.0]
-            with open(f, "wb") as fh:
-                np.savez(fh, key=np.array(gain_cache.canonical(key)), data=data)
-        elif how == "nan":
-            with np.load(f, allow_pickle=False) as z:
-                key, data = np.array(z["key"]), np.array(z["data"])
+            _rewrite(f, **dict(m, key=np.array(gain_cache.canonical(key))))
+        elif how == "nan":  # a consistent checksum: the finiteness check must catch it
+            data = m["data"].copy()
             data[0, 0] = np.nan
-            with open(f, "wb") as fh:
-                np.savez(fh, key=key, data=data)
-        elif how == "pickle":
-            with np.load(f, allow_pickle=False) as z:
-                key = np.array(z["key"])
-            with open(f, "wb") as fh:  # an object array: loading it would unpickle (run code)
-                np.savez(fh, key=key, data=np.array([{"evil": 1}], dtype=object))
+            _rewrite(f, **dict(m, data=data, sha256=np.array(gain_cache.checksum(data))))
+        elif how in ("x1000", "zeros"):  # right key, tampered values, the stored checksum left as it was
+            _rewrite(f, **dict(m, data=m["data"] * 1000.0 if how == "x1000" else np.zeros_like(m["data"])))
+        elif how == "no checksum":  # an entry of an older version
+            _rewrite(f, key=m["key"], data=m["data"])
+        elif how == "deflate":  # a damaged deflate stream inside a well-formed zip
+            _rewrite(f, compressed=True, **m)
+            f.write_bytes(damage_deflate(f.read_bytes(), "data.npy"))
+        elif how == "pickle":  # an object array: loading it would unpickle (run code)
+            _rewrite(f, **dict(m, data=np.array([{"evil": 1}], dtype=object)))
         elif how == "shape":
-            with np.load(f, allow_pickle=False) as z:
-                key, data = np.array(z["key"]), np.array(z["data"])
-            with open(f, "wb") as fh:
-                np.savez(fh, key=key, data=data[:-1])
+            _rewrite(f, **dict(m, data=m["data"][:-1], sha256=np.array(gain_cache.checksum(m["data"][:-1]))))
+        elif how == "fifo":
+            f.unlink()
+            os.mkfifo(f)
 
 
-@pytest.mark.parametrize("how", ["truncated", "garbage", "wrong key", "nan", "pickle", "shape"])
+CORRUPTIONS = ["truncated", "garbage", "wrong key", "nan", "x1000", "zeros", "no checksum", "deflate", "pickle",
+               "shape", "fifo"]
+
+
+@pytest.mark.parametrize("how", CORRUPTIONS)
 def test_a_corrupt_cache_file_is_rebuilt_not_trusted(traced, how, monkeypatch):
     first = build(base_dict())
     _corrupt_all(how)
     gain_cache.forget_memory()
     unpickled = []
     monkeypatch.setattr(pickle, "loads", lambda *a, **k: unpickled.append(1))
-    with pytest.warns(gain_cache.CacheWarning):
+    with pytest.warns(gain_cache.CacheWarning) as seen:
         again = build(base_dict())
     assert traced == [2, 2] and not unpickled
+    assert all("\n" not in str(w.message) and "ray-tracing cache" in str(w.message) for w in seen)
     np.testing.assert_array_equal(again.mean_gain_db, first.mean_gain_db)
     gain_cache.forget_memory()
-    build(base_dict())  # the rebuilt files are good again
+    build(base_dict())  # the rebuilt files are good again (a FIFO is replaced by a regular file)
     assert traced == [2, 2]
 
 
@@ -218,3 +248,34 @@ def test_store_is_atomic_and_leaves_no_temporary_files(tmp_path):
     gain_cache.forget_memory()
     np.testing.assert_array_equal(gain_cache.load(key, (3, 4)), np.ones((3, 4)))
     assert gain_cache.load({"a": 2}, (3, 4)) is None
+
+
+def test_an_unwritable_entry_is_a_warning_not_an_error(traced):
+    """A directory squatting on an entry's path: the build still succeeds, warns once per entry, and the
+    message names the entry, never the temporary file beside it."""
+    key_paths = []
+    first = build(base_dict())
+    for f in cache_files():
+        f.unlink()
+        f.mkdir()
+        key_paths.append(f)
+    gain_cache.forget_memory()
+    with pytest.warns(gain_cache.CacheWarning) as seen:
+        again = build(base_dict())
+    np.testing.assert_array_equal(again.mean_gain_db, first.mean_gain_db)
+    msgs = [str(w.message) for w in seen]
+    assert traced == [2, 2] and any("cannot write" in m for m in msgs)
+    assert not any(".tmp" in m for m in msgs)
+    assert all(p.is_dir() for p in key_paths) and not list(key_paths[0].parent.glob(".*.tmp"))
+
+
+def test_recent_maps_are_kept_in_memory_within_the_budget():
+    """The in-process memo holds every recent map up to its 256 MiB budget, not only the last one: after
+    two small entries are stored and their files deleted, both are still served (from memory)."""
+    a, b = np.full((3, 4), 1e-9), np.full((3, 4), 2e-9)
+    pa, pb = gain_cache.store({"k": "a"}, a), gain_cache.store({"k": "b"}, b)
+    pa.unlink()
+    pb.unlink()
+    np.testing.assert_array_equal(gain_cache.load({"k": "a"}, (3, 4)), a)
+    np.testing.assert_array_equal(gain_cache.load({"k": "b"}, (3, 4)), b)
+    assert gain_cache.load({"k": "c"}, (3, 4)) is None  # never stored: neither in memory nor on disk

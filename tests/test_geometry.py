@@ -388,3 +388,16 @@ def test_property_index_agrees_with_reference(city, segs, cell):
     t = np.linspace(0.0, 1.0, 33)
     pts = a[:, None, :] + t[None, :, None] * (b - a)[:, None, :]
     assert not np.any(points_inside(city.boxes, pts).any(axis=1) & got)
+
+
+def test_a_box_reaching_a_hair_into_the_next_cell_blocks_segments_there():
+    """A box whose west wall lies a tenth of a micrometre left of a grid line (x = 10 with 5 m cells) also
+    fills that sliver of the cell to the west: a segment running north through the sliver, at
+    x = 10 - 5e-8 (strictly inside the box), meets the interior and is NLoS, for the index as for the oracle."""
+    x0 = 10.0 - 1e-7
+    city = City("sliver", (40.0, 40.0), np.array([[x0, 10.0, 20.0, 20.0, 30.0]]))
+    a = np.array([[10.0 - 5e-8, 0.0, 5.0], [9.0, 0.0, 5.0]])
+    b = np.array([[10.0 - 5e-8, 30.0, 5.0], [9.0, 30.0, 5.0]])
+    expected = np.array([False, True])  # through the box's interior; 1 m west of it
+    assert np.array_equal(los_reference(city.boxes, a, b), expected)
+    assert np.array_equal(LosIndex(city, cell=5.0).los(a, b), expected)

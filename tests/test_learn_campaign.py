@@ -102,6 +102,11 @@ BAD_CSV = [  # (file text, words the one error line must hold)
     (HEADER + f"\n{GOOD}\n0,100,100,1.5,-80\n", ["row 2", "column node"]),
     (HEADER + f"\n{GOOD}\n-1,100,100,1,-80\n", ["row 2", "column flight", ">= 0"]),
     (HEADER + f"\n{GOOD}\n0.5,100,100,1,-80\n", ["row 2", "column flight", "whole number"]),
+    (HEADER + f"\n{GOOD}\n0,100,100,1,500\n", ["row 2 (line 3)", "column gain_db", "[-1000, 0]", "(got '500')"]),
+    (HEADER + f"\n{GOOD}\n0,100,100,1,0.25\n", ["row 2", "column gain_db", "above 0 dB is not a path-loss"]),
+    (HEADER + f"\n{GOOD}\n0,100,100,1,-1000.5\n", ["row 2", "column gain_db", "[-1000, 0]"]),
+    (HEADER + f"\n{GOOD}\n9007199254740991,100,100,1,-80\n", ["row 2", "column flight", "<= 1000000000"]),
+    (HEADER + f"\n{GOOD}\n1000000001,100,100,1,-80\n", ["row 2", "column flight", "<= 1000000000"]),
     (HEADER + f"\n{GOOD}\n0,600.5,100,1,-80\n", ["row 2", "column x", "[0, 600]"]),
     (HEADER + f"\n{GOOD}\n0,100,-3,1,-80\n", ["row 2", "column y", "[0, 800]"]),
     (HEADER + f"\n{GOOD}\n0,1e999,100,1,-80\n", ["row 2", "column x"]),
@@ -337,3 +342,90 @@ def test_train_refuses_campaign_misuse(tiny_campaign, tmp_path, capsys):
     msg = _error(["train", path, "--method", "model-aided-dp", "--real-episodes", "1", "--measurements", str(bad),
                   "--out", str(tmp_path / "never")], capsys)
     assert "row 1 (line 2), column node" in msg and not (tmp_path / "never").exists()
+
+
+# ---- hardening: impossible gains, the flight-id bound, special files, failed writes -----------------------
+def test_a_campaign_of_impossible_gains_is_refused(paper, tmp_path):
+    """All gains +500 dB would place every node at one point: refused at the first row, and 0 dB (the
+    bound itself) is accepted."""
+    p = tmp_path / "loud.csv"
+    p.write_text(HEADER + "\n" + "".join(f"0,{10 * i},{20 * i},{i % 6},500\n" for i in range(1, 30)))
+    with pytest.raises(LearningError) as exc:
+        read_campaign(p, paper)
+    assert "row 1 (line 2), column gain_db" in _one_line(exc)
+    p.write_text(HEADER + "\n0,10,20,1,0\n0,10,20,2,-1000\n")
+    assert read_campaign(p, paper).gain_db.tolist() == [0.0, -1000.0]
+
+
+@pytest.mark.parametrize("suffix", [".csv", ".parquet"])
+def test_export_and_import_agree_on_the_flight_id_bound(paper, tmp_path, suffix):
+    from skyharvest import limits
+
+    log = MeasurementLog.for_scenario(paper)
+    log.add([[1.5, 2.5], [3.0, 4.0]], [0, 1], [-80.0, -81.0], [0, limits.MAX_FLIGHT_ID])
+    back = read_campaign(write_campaign(log, tmp_path / f"c{suffix}", paper.uav.altitude), paper)
+    _same_rows(log, back)
+    with pytest.raises(LearningError, match="no new flight id is left"):
+        back.next_flight()  # a run cannot number a flight its own export would refuse
+
+
+@pytest.mark.parametrize("suffix", [".csv", ".parquet"])
+def test_a_fifo_or_directory_as_campaign_is_refused_without_blocking(paper, tmp_path, suffix):
+    import os
+    import threading
+
+    fifo = tmp_path / f"fifo{suffix}"
+    os.mkfifo(fifo)
+    caught = []
+
+    def read():
+        try:
+            read_campaign(fifo, paper, option="--measurements")
+        except LearningError as exc:
+            caught.append(str(exc))
+
+    t = threading.Thread(target=read, daemon=True)
+    t.start()
+    t.join(20)
+    assert not t.is_alive(), "reading a FIFO blocked"
+    assert len(caught) == 1 and caught[0].startswith(f"--measurements {fifo}: ") and "not a regular file" in caught[0]
+    (tmp_path / f"dir{suffix}").mkdir()
+    with pytest.raises(LearningError, match="a directory") as exc:
+        read_campaign(tmp_path / f"dir{suffix}", paper)
+    _one_line(exc)
+
+
+def test_a_parquet_file_of_too_many_rows_is_refused_on_its_footer(paper, tmp_path, monkeypatch):
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from skyharvest.learn import campaign
+
+    n = 50
+    pq.write_table(pa.table({"flight": [0] * n, "x": [1.0] * n, "y": [1.0] * n, "node": [0] * n,
+                             "gain_db": [-80.0] * n}), tmp_path / "big.parquet")
+    monkeypatch.setattr(campaign, "_MAX_PARQUET_ROWS", n - 1)
+    monkeypatch.setattr(pq, "read_table", lambda *a, **k: pytest.fail("read the table before checking its size"))
+    with pytest.raises(LearningError, match=f"{n} rows, over the limit of {n - 1}") as exc:
+        read_campaign(tmp_path / "big.parquet", paper)
+    _one_line(exc)
+    monkeypatch.setattr(campaign, "_MAX_PARQUET_ROWS", n)
+    monkeypatch.setattr(campaign, "_MAX_PARQUET_BYTES", 100)  # 5 columns x 50 rows x 8 bytes unpack to more
+    with pytest.raises(LearningError, match="once decompressed, over the limit of 100") as exc:
+        read_campaign(tmp_path / "big.parquet", paper)
+    _one_line(exc)
+
+
+def test_a_failed_export_names_the_destination(paper, rng, tmp_path, monkeypatch):
+    from pathlib import Path
+
+    def full(self, *a, **k):
+        raise OSError(28, "No space left on device", str(self))
+
+    monkeypatch.setattr(Path, "write_text", full)
+    dest = tmp_path / "out.csv"
+    with pytest.raises(SkyharvestError) as exc:
+        write_campaign(_random_log(paper, rng, rows=5), dest, paper.uav.altitude)
+    msg = _one_line(exc)
+    assert str(dest) in msg and "No space left" in msg and ".tmp" not in msg
+    assert list(tmp_path.iterdir()) == []

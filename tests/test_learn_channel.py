@@ -185,3 +185,45 @@ def test_bad_config():
         ChannelNetConfig(activations=("tanh", "swish"))
     with pytest.raises(ValueError):
         ChannelNetConfig(optimizer="sgd")
+
+
+def test_by_default_the_fit_starts_from_each_class_log_distance_line(paper):
+    """ChannelNetConfig's default psi is a per-class log-distance line plus a residual network that starts
+    at zero, the lines starting at their closed-form fit: on noise-free log-distance data a single L-BFGS
+    iteration already gives both classes within 0.1 dB (a network alone is tens of dB off after one)."""
+    data = noise_free_training_set(paper, 300, 400.0, 500.0, H)
+    ch = train_channel(data, SL, SN, ChannelNetConfig(max_iter=1))
+    d, phi = geometry(np.linspace(0.0, 400.0, 50))
+    for w in (False, True):
+        los = np.full(len(d), w)
+        np.testing.assert_allclose(ch.mean_gain_db(d, phi, los), paper.channel.mean_gain_db(d, phi, los), atol=0.1)
+
+
+def test_merging_pools_equal_inputs_and_drops_empty_cells():
+    """TrainingSet.merged: cells with the same (d, phi, LoS) become one, with the pooled count, mean and
+    sum of squares (by hand: cells of 2 at -80 and 1 at -83 give 3 at -81, ss 1 + 0 + 2 x 1 + 4 = 7,
+    with their own ss 1 and 0); a cell without measurements (count 0) is dropped, not a 0/0 row."""
+    data = TrainingSet(distance=np.array([100.0, 100.0, 200.0, 300.0]), elevation=np.array([0.5, 0.5, 0.3, 0.2]),
+                       los=np.array([True, True, False, False]), mean=np.array([-80.0, -83.0, -95.0, 0.0]),
+                       count=np.array([2.0, 1.0, 4.0, 0.0]), ss=np.array([1.0, 0.0, 3.0, 0.0]))
+    m = data.merged()
+    order = np.argsort(m.distance)
+    np.testing.assert_array_equal(m.distance[order], [100.0, 200.0])
+    np.testing.assert_array_equal(m.los[order], [True, False])
+    np.testing.assert_allclose(m.count[order], [3.0, 4.0])
+    np.testing.assert_allclose(m.mean[order], [-81.0, -95.0])
+    np.testing.assert_allclose(m.ss[order], [1.0 + 0.0 + 2 * 1.0 + 1 * 4.0, 3.0])
+
+
+def test_a_target_spread_below_1e9_of_its_level_is_not_rescaled(paper):
+    """train_channel standardises the gains by their weighted spread unless that spread is below 1e-9 of
+    the mean level's magnitude (at least 1 dB): gains of -100 dB +- 5e-9 dB (relative 5e-11) keep the unit
+    scale; +- 1e-6 dB (relative 1e-8) is rescaled by its spread."""
+    d, phi = geometry(np.linspace(10.0, 400.0, 40))
+    los = np.arange(40) % 2 == 0
+    sign = np.where(np.arange(40) % 4 < 2, 1.0, -1.0)  # +- within each class: the weighted spread is the step
+    for step, want in ((5e-9, 1.0), (1e-6, 1e-6)):
+        data = TrainingSet.from_measurements(d, phi, los, -100.0 + step * sign)
+        ch = train_channel(data, SL, SN, ChannelNetConfig(max_iter=1, bin_decades=0.0))
+        assert ch.target_mean == pytest.approx(-100.0, abs=1e-9)
+        assert ch.target_scale == pytest.approx(want, rel=1e-6)

@@ -89,3 +89,14 @@ def test_existing_outputs_are_not_overwritten(first_run, capsys):
     _, log, png = first_run
     assert "already exists" in _error(["localize", "paper", "--save-log", str(log)], capsys)
     assert "already exists" in _error(["localize", "paper", "--plot", str(png)], capsys)
+
+
+def test_a_log_off_the_map_is_refused(tmp_path, capsys, paper):
+    """A log of this scenario (right fingerprint) whose UAV moved 1000 km off the 600 m x 800 m map would
+    misplace the nodes by hundreds of metres: refused in one line naming the row and the field."""
+    log = MeasurementLog.for_scenario(paper)
+    log.add([[100.0, 100.0], [100.0, 700.0], [1e6 + 100.0, 100.0]], [0, 1, 2], [-80.0, -81.0, -82.0], 0)
+    path = log.save(tmp_path / "moved.npz")
+    err = _error(["localize", "paper", "--log", str(path)], capsys)
+    assert err.startswith(f"skyharvest: error: --log {path}: row 3, uav_xy: must lie on the map [0, 600] x [0, 800]")
+    assert list(tmp_path.iterdir()) == [path]

@@ -185,3 +185,25 @@ def test_sampled_worlds_follow_the_posterior(paper, paper_world):
     for e in learner.node_estimates:
         spread = [math.dist(d.nodes_xy[e.node], e.position) for d in draws]
         assert max(spread) < 5 * e.uncertainty_m + 5.0
+
+
+def test_info_reports_each_class_correction_sd_at_100_m():
+    """info["correction_sd_100m_db"]: the corrected curve's standard deviation at 100 m per class. On the
+    tiny scenario the anchors' links are all LoS: the NLoS value is the prior's alone, by hand
+    sqrt(nlos_gain_100m_sd^2 + floor_level_db^2) = sqrt(15^2 + 0.25^2) dB; the LoS one is fixed by the data
+    (below 1 dB), and both are the correction's sd_at(100 m) of their own class."""
+    from skyharvest.learn.learner import learning_config_from_dict
+    from skyharvest.scenario import scenario_from_dict
+
+    from conftest import tiny_scenario_dict
+
+    sc = scenario_from_dict(tiny_scenario_dict(), origin="tiny")
+    log = MeasurementLog.for_scenario(sc)
+    fly_random_safe(sc.world(), log, 2, 0)
+    c = learning_config_from_dict({"hidden": [8], "activations": ["tanh"], "max_iter": 30, "n_particles": 4,
+                                   "iterations": 3, "posterior_cells": 20, "joint_rounds": 1, "class_em_rounds": 0})
+    fit = learn_jointly(log, sc, c.channel, c.localize, c.joint, c.prior, seed=0)
+    sd = fit.info["correction_sd_100m_db"]
+    assert sd["nlos"] == pytest.approx(math.hypot(15.0, 0.25), rel=1e-9)
+    assert 0.0 < sd["los"] < 1.0
+    assert sd == {"los": fit.correction.sd_at(100.0, True), "nlos": fit.correction.sd_at(100.0, False)}

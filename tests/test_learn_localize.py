@@ -122,3 +122,12 @@ def test_node_without_measurements_is_a_clear_error(paper):
     channel = learn_channel(log, paper)
     with pytest.raises(LearningError, match="node 3 has no measurement"):
         localize_nodes(log, paper, channel)
+
+
+def test_one_start_is_allowed_and_none_refused():
+    """LocalizeConfig: n_starts >= 1 (one start: the scan's best basin alone); 0 starts is refused."""
+    from skyharvest.learn.localize import LocalizeConfig
+
+    assert LocalizeConfig(n_starts=1).n_starts == 1
+    with pytest.raises(ValueError, match="n_starts and chunk >= 1"):
+        LocalizeConfig(n_starts=0)

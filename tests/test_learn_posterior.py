@@ -269,3 +269,46 @@ def test_posterior_draws_read_the_learned_channel_from_its_table(paper, paper_wo
     assert np.abs(exact).min() > 10  # a gain in dB, not a zero table
     draw = learner.sample_world(np.random.default_rng(1))
     np.testing.assert_array_equal(draw.nodes_xy[paper.known], paper.nodes_xy[paper.known])
+
+
+def test_learner_radii90_are_each_estimates_radius_or_none():
+    """WorldLearner.radii90: None before the first update; after it, each unknown node's 90 % radius (a
+    positive number, the estimate's radius90_m), and None for an estimate that has no posterior radius."""
+    from skyharvest.learn.learner import WorldLearner
+    from skyharvest.learn.pipeline import fly_random_safe
+
+    sc = scenario_from_dict(tiny_scenario_dict(), origin="tiny")
+    log = MeasurementLog.for_scenario(sc)
+    fly_random_safe(sc.world(), log, 2, 0)
+    learner = WorldLearner(sc, seed=0, config={"hidden": [8], "activations": ["tanh"], "max_iter": 30,
+                                               "n_particles": 4, "iterations": 3, "posterior_cells": 20,
+                                               "joint_rounds": 1, "class_em_rounds": 0})
+    assert learner.radii90 is None
+    learner.update(log)
+    radii = learner.radii90
+    assert len(radii) == int((~sc.known).sum()) and all(isinstance(r, float) and r > 0 for r in radii)
+    assert radii == [e.radius90_m for e in learner.node_estimates]
+    learner.node_estimates[0].radius90_m = None
+    assert learner.radii90 == [None] + radii[1:]
+
+
+def test_a_posterior_sharper_than_the_fine_step_is_resolved_around_the_estimate():
+    """grid_posterior samples +-1 m around the estimate at a quarter of posterior_fine_step (0.125 m by
+    default): an objective r^2 / sigma^2 with sigma = 0.1 m (a Gaussian posterior, T = 1) gets the closed-form
+    90 % radius sigma sqrt(-2 ln 0.1) = 0.215 m, not one of a 0.5 m (or coarser) cell."""
+    from skyharvest.city import City
+    from skyharvest.learn.localize import FeasibleMap
+    from skyharvest.learn.posterior import grid_posterior
+
+    sigma, c = 0.1, np.array([50.3, 40.7])
+
+    class Quadratic:
+        def values(self, pts):
+            return ((np.asarray(pts, dtype=float) - c) ** 2).sum(axis=1) / sigma**2
+
+    cfg = LocalizeConfig()
+    fmap = FeasibleMap(City("open", (100.0, 100.0), np.zeros((0, 5))))
+    grid = fmap.grid(cfg.grid_step)
+    post = grid_posterior(Quadratic(), Quadratic().values(grid), grid, [c], 1.0, cfg, fmap)
+    assert post.radius(c, 0.9) == pytest.approx(sigma * math.sqrt(-2.0 * math.log(0.1)), rel=0.2)
+    assert post.rms_distance(c) == pytest.approx(sigma * math.sqrt(2.0), rel=0.2)

@@ -100,3 +100,38 @@ def test_bad_configuration():
         PSOConfig(n_particles=0)
     with pytest.raises(ValueError):
         pso(sphere, HI, LO, np.random.default_rng(0))
+
+
+def test_default_swarm_is_40_particles_for_60_iterations():
+    """PSOConfig's defaults: 40 particles, 60 iterations, no early stop: 40 x (1 + 60) evaluations."""
+    sizes = []
+
+    def f(x):
+        sizes.append(len(x))
+        return sphere(x)
+
+    res = pso(f, LO, HI, np.random.default_rng(0))
+    assert sizes == [40] * 61 and res.evaluations == 40 * 61 and res.iterations == 60
+
+
+def test_a_particle_that_leaves_the_box_stops_at_its_wall():
+    """A step that would leave the box is clipped to the wall and that velocity component zeroed: with no
+    pull (cognitive = social = 0) and inertia 1, a particle moves in a straight line at its starting
+    velocity until a coordinate reaches a wall, and that coordinate stays on the wall from then on."""
+    seen = []
+
+    def f(x):
+        seen.append(x.copy())
+        return np.zeros(len(x))
+
+    cfg = PSOConfig(n_particles=8, iterations=12, inertia=1.0, cognitive=0.0, social=0.0)
+    pso(f, LO, HI, np.random.default_rng(1), cfg)
+    path = np.stack(seen)  # (13, 8, 2)
+    steps = np.diff(path, axis=0)
+    on_wall = (path == LO) | (path == HI)
+    assert on_wall[-1].any(axis=1).all()  # 12 steps of up to 0.2 x 10.24 m: every particle met a wall
+    for t in range(1, len(path) - 1):
+        stays = on_wall[t]
+        np.testing.assert_array_equal(steps[t][stays], 0.0)  # a coordinate on a wall does not leave it
+        free = ~on_wall[t + 1] & ~on_wall[t]
+        np.testing.assert_allclose(steps[t][free], steps[0][free])  # elsewhere: the starting velocity

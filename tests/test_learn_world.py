@@ -211,3 +211,12 @@ def test_learner_fine_tunes_after_its_first_fit(paper, paper_world):
     np.testing.assert_array_equal(cold.channel.table(100.0, 700.0).values, fresh.channel.table(100.0, 700.0).values)
     rmse = channel_rmse(paper_world, warm.channel)
     assert rmse["los"] < 0.5 and rmse["nlos"] < 1.0
+
+
+def test_report_timings_are_the_phases_durations(run):
+    """timings: fly, learn_and_localize and evaluate are consecutive phases, each a duration >= 0, that add up
+    to total; learn_and_localize is the report's seconds."""
+    t = run.report.timings
+    assert all(t[k] >= 0 for k in ("fly", "learn_and_localize", "evaluate", "total"))
+    assert t["fly"] + t["learn_and_localize"] + t["evaluate"] == pytest.approx(t["total"], rel=1e-9, abs=1e-9)
+    assert t["learn_and_localize"] == run.report.seconds

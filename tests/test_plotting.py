@@ -85,3 +85,49 @@ def test_a_lone_hover_is_labelled_below_right_without_a_leader(paper_world):
     (label,) = [t for t in fig.axes[0].texts if t.get_gid() == HOVER_LABEL]
     assert label.get_text() == "hover x3" and tuple(label.xyann) == LABEL_GAP
     assert not label.arrow_patch.get_visible()
+
+
+def test_at_the_frame_edge_the_label_goes_below_left_first():
+    """label_candidates: the ring's order is below right, above right, below left, above left; a point
+    10 px from the frame's right edge (the right-hand spots leave the frame) is labelled below left: the
+    box's right edge 8 points left of the point, its top 8 below it, i.e. the offset (-8 - 60, -8)."""
+    offsets, leader = place_labels([(190, 100)], [(60, 12)], frame=(0, 0, 200, 200))
+    assert offsets == [(-8.0 - 60, -8.0)] and leader == [False]
+
+
+def test_a_label_that_just_reaches_the_frame_edge_is_inside_it():
+    """_inside is closed: a below-right box ending exactly on the frame's right edge (x1 = 132 + 8 + 60 =
+    200) or its bottom edge stays where it is."""
+    assert place_labels([(132, 100)], [(60, 12)], frame=(0, 0, 200, 200))[0] == [LABEL_GAP]
+    assert place_labels([(100, 20)], [(60, 12)], frame=(0, 0, 200, 200))[0] == [LABEL_GAP]  # y0 = 20 - 8 - 12 = 0
+
+
+def test_learned_channel_panel_curves_and_thinned_measurements(paper):
+    """learn/plots.draw_channel: the learned and true curves of each class over ground distances 0 ..
+    the map's diagonal (3D distance h .. hypot(diagonal, h)), the LoS curve with the LoS parameters
+    (beta - 10 alpha log10 d, here with the true channel as the "learned" one), and the anchors'
+    measurements thinned evenly to max_points, the first and the last kept."""
+    from skyharvest.learn.log import MeasurementLog
+    from skyharvest.learn.plots import draw_channel
+    from skyharvest.plotting import plt
+
+    rng = np.random.default_rng(0)
+    log = MeasurementLog.for_scenario(paper)
+    K = len(paper.nodes_xy)
+    for _ in range(4):
+        log.add_step(rng.uniform(0.0, 600.0, (10, 2)), rng.normal(-90.0, 5.0, (10, K)), flight=0)
+    fig, ax = plt.subplots()
+    try:
+        draw_channel(ax, paper, log, paper.channel, max_points=7)
+        lines = {ln.get_label(): ln for ln in ax.lines}
+        h = paper.uav.altitude - paper.node_height
+        for name, seg in (("LoS", paper.spec.channel.los), ("NLoS", paper.spec.channel.nlos)):
+            d, g = lines[f"learned {name}"].get_xydata().T
+            assert d[0] == pytest.approx(h) and d[-1] == pytest.approx(np.hypot(np.hypot(600.0, 800.0), h))
+            np.testing.assert_allclose(g, seg.beta_db - 10.0 * seg.alpha * np.log10(d))
+            np.testing.assert_allclose(lines[f"true {name}"].get_ydata(), g)
+        _, _, gain = log.select(np.flatnonzero(paper.known))
+        shown = np.concatenate([c.get_offsets()[:, 1] for c in ax.collections[:2]])
+        assert len(shown) == 7 and {gain[0], gain[-1]} <= set(shown.tolist())
+    finally:
+        plt.close(fig)

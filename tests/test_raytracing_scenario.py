@@ -203,3 +203,16 @@ def test_missing_sionna_or_llvm_is_one_clear_line(monkeypatch):
     monkeypatch.setattr(sys, "platform", "linux")
     with pytest.raises(SkyharvestError, match=r"LLVM >= 19 .*apt-get install libllvm19"):
         import_sionna()
+
+
+def test_llvm_module_run_as_a_script_prints_the_chosen_path():
+    """`python _llvm.py` (the Makefile's check) prints the LLVM in use, the user's DRJIT_LIBLLVM_PATH first, and
+    exits 0; a real subprocess, since this is the module's __main__ block."""
+    # catches: _llvm.py `print(found or "")` -> `print(found and "")` (an empty line for a found LLVM)
+    import os
+
+    from skyharvest import _llvm
+
+    env = {**os.environ, _llvm.ENV: "/my/own/libLLVM.so"}
+    r = subprocess.run([sys.executable, _llvm.__file__], capture_output=True, text=True, env=env)
+    assert (r.returncode, r.stdout) == (0, "/my/own/libLLVM.so\n")

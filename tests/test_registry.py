@@ -117,3 +117,11 @@ def test_builtin_methods_are_methods():
     assert len(calls) == 8
     for cls in (ModelAidedDQN, ModelAidedPlanning, StandardDQN, MapDQN, Toy):
         assert all(callable(getattr(cls, n, None)) for n in calls), cls
+
+
+def test_methods_list_prints_as_the_live_names(toy):
+    """`METHODS` shows as the tuple of the names registered now (a toy registered after import included), as in
+    a message or a debugger."""
+    # catches: registry.py _Names.__repr__ `return repr(names())` -> `return None` (repr raises TypeError)
+    want = "('model-aided', 'model-aided-dp', 'map-dqn', 'map-dqn-mlp', 'dqn', 'dqn-raw', 'toy')"
+    assert repr(registry.METHODS) == want and f"{registry.METHODS}" == want

@@ -377,7 +377,7 @@ def test_missing_city_file(tmp_path):
     [
         ('{"name": "c", "size": [600, 800], "buildings": [', "not readable JSON"),
         ("", "not readable JSON"),
-        (b"\xff\xfe\x00garbage", "not readable JSON"),
+        (b"\xff\xfe\x00garbage", "not UTF-8 text"),
         ("[1, 2, 3]", "JSON object"),
         ('{"name": "c", "size": [600, 800]}', "missing key 'buildings'"),
         ('{"name": "c", "size": [600, -800], "buildings": []}', "size"),
@@ -397,7 +397,7 @@ def test_corrupt_city_file(tmp_path, content, reason):
 
 def test_city_file_that_is_a_directory(tmp_path):
     (tmp_path / "city.json").mkdir()
-    refused(tmp_path, broken("city", {"file": "city.json"}), "city.file", "not readable")
+    refused(tmp_path, broken("city", {"file": "city.json"}), "city.file", "a directory")
 
 
 # -------------------------------------------------------------------------------- city-dependent
@@ -457,7 +457,7 @@ def test_end_on_lattice_with_another_step(tmp_path):
 
 
 def test_tiny_step_does_not_crash(tmp_path):
-    refused(tmp_path, broken("uav.step", 5e-324), "uav.step", "too small")
+    refused(tmp_path, broken("uav.step", 5e-324), "uav.step", "greater than or equal to 0.01", "(got 5e-324)")
 
 
 @pytest.mark.parametrize("battery", [20.3, 20.25, 19.9, 0.1, 10.000001])
@@ -476,8 +476,8 @@ def test_battery_below_the_shortest_path(tmp_path, battery):
     refused(tmp_path, d, "uav.battery", "below the shortest path", f"{SHORTEST_PATH} moves")
 
 
-def test_huge_battery_does_not_overflow(tmp_path):
-    assert accepted(tmp_path, broken("uav.battery", 1e308)).uav.battery == 1e308
+def test_huge_battery_is_refused_not_overflowed(tmp_path):
+    refused(tmp_path, broken("uav.battery", 1e308), "uav.battery", "less than or equal to 10000", "(got 1e+308)")
 
 
 @pytest.mark.parametrize("altitude", [40.939, 40.0, 20.0, 5.0])
@@ -526,7 +526,7 @@ def test_samples_per_step_below_one(tmp_path, sps):
 
 @pytest.mark.parametrize("step", [0.0, -50.0, 0])
 def test_step_not_positive(tmp_path, step):
-    refused(tmp_path, broken("uav.step", step), "uav.step", "greater than 0")
+    refused(tmp_path, broken("uav.step", step), "uav.step", "greater than or equal to 0.01")
 
 
 @pytest.mark.parametrize("seg", ["los", "nlos"])
@@ -591,11 +591,11 @@ def test_scenario_file_that_does_not_exist(tmp_path):
 
 def test_scenario_path_that_is_a_directory_or_not_utf8(tmp_path):
     (tmp_path / "d.toml").mkdir()
-    with pytest.raises(ScenarioError, match=r"cannot read scenario") as info:
+    with pytest.raises(ScenarioError, match=r"unreadable scenario file \(a directory\)") as info:
         load_scenario(tmp_path / "d.toml")
     assert_one_clean_line(str(info.value))
     (tmp_path / "latin.toml").write_bytes(b"# caf\xe9\n")
-    with pytest.raises(ScenarioError, match=r"cannot read scenario") as info:
+    with pytest.raises(ScenarioError, match=r"unreadable scenario file \(not UTF-8 text: byte 5\)") as info:
         load_scenario(tmp_path / "latin.toml")
     assert_one_clean_line(str(info.value))
 
@@ -644,10 +644,10 @@ def test_generator_defaults_give_the_paper_size(tmp_path):
 @pytest.mark.parametrize(
     "field, value, key, reason",
     [
-        ("size", [-300.0, 300.0], "city.generator.size[0]", "greater than 0"),
-        ("size", [300.0, 0.0], "city.generator.size[1]", "greater than 0"),
+        ("size", [-300.0, 300.0], "city.generator.size[0]", "greater than or equal to 0.01"),
+        ("size", [300.0, 0.0], "city.generator.size[1]", "greater than or equal to 0.01"),
         ("size", [300.0], "city.generator.size", "at least 2"),
-        ("block", [80.0, -1.0], "city.generator.block[1]", "greater than 0"),
+        ("block", [80.0, -1.0], "city.generator.block[1]", "greater than or equal to 0.01"),
         ("street", -20.0, "city.generator.street", "greater than or equal to 0"),
         ("lots", [0, 2], "city.generator.lots[0]", "greater than or equal to 1"),
         ("lots", [2.0, 2], "city.generator.lots[0]", "integer"),
@@ -790,3 +790,15 @@ def test_paper_dict_round_trips_through_the_test_writer(tmp_path):
     d = paper_dict()
     assert tomllib.loads(dump_toml(d)) == d
     _same_scenario(accepted(tmp_path, copy.deepcopy(d)), load_scenario("paper"))
+
+
+def test_a_refused_value_is_echoed_whole_up_to_80_characters_then_cut():
+    """scenario_spec: "(got ...)" shows the value's repr when it is at most 80 characters long, else its
+    first 77 characters and "..." (a refusal stays one short line)."""
+    def got(value):
+        with pytest.raises(ScenarioError) as info:
+            scenario_from_dict(broken("uav.altitude", value), origin="s.toml")
+        return str(info.value)
+
+    assert got("x" * 78).endswith(f"(got '{'x' * 78}')")  # repr: 80 characters
+    assert got("x" * 79).endswith(f"(got '{'x' * 76}...)")  # repr: 81 -> 77 + "..."

@@ -129,3 +129,14 @@ def test_sweep_manifest_round_trips_the_full_settings(tmp_path):
     with pytest.raises(SkyharvestError, match="other settings"):
         prepare_sweep([write_tiny(tmp_path)], ["dqn"], 1, 2, out, config={**cfg.to_dict(), "penalty": 4.0})
     assert json.loads((out / MANIFEST).read_text())["settings"]["config"] == stored
+
+
+def test_a_bad_item_of_a_list_is_named_as_an_item():
+    """A wrong item inside a list says "in it" (the list itself was fine); a non-list does not."""
+    # catches: _strict.py `len(err["loc"]) > 1` -> `> 2` (the item reported as if it were the whole value)
+    with pytest.raises(SkyharvestError) as item:
+        parse_settings({"dqn": {"hidden": [16, 1.5]}}, where="run.toml")
+    assert str(item.value) == "run.toml: dqn.hidden: must be a list of int (got 1.5 in it)"
+    with pytest.raises(SkyharvestError) as whole:
+        parse_settings({"dqn": {"hidden": 16}}, where="run.toml")
+    assert str(whole.value) == "run.toml: dqn.hidden: must be a list of int (got 16)"

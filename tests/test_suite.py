@@ -237,3 +237,41 @@ def test_stream_of_scenario_i_does_not_depend_on_n():
     assert generate_suite(4, 3)[3].toml == draw_scenario(3, 3).toml
     assert draw_scenario(3, 3).toml != draw_scenario(3, 2).toml
     assert not math.isnan(draw_scenario(3, 0).params["altitude"])
+
+
+def test_drawn_blocks_and_nlos_gains_cover_exactly_their_documented_ranges():
+    """Over 150 scenarios: each axis' block size takes every value of 40-120 m on the 5 m grid and no other, the
+    same set on both axes (docs/suite.md: "block 40-120 m per axis"), and β_NLoS stays within -40.0 dB to β_LoS."""
+    # catches: suite.py `"block": [_grid(rng, 8, 24, 5.0), _grid(rng, 8, 24, 5.0)]` -> the y axis' 24 -> 25;
+    # `beta_nlos = _grid(rng, -400, ...)` -> -401 (-40.1 dB)
+    from skyharvest.experiments.suite import draw_scenario
+
+    drawn = [draw_scenario(11, i).params for i in range(150)]
+    blocks = np.array([p["city"]["block"] for p in drawn if p["city"]["kind"] == "generated"])
+    assert len(blocks) > 100
+    for axis in (0, 1):
+        assert set(blocks[:, axis].tolist()) == set(np.arange(40.0, 121.0, 5.0).tolist()), axis
+    for p in drawn:
+        los, nlos = p["channel"]["los"]["beta_db"], p["channel"]["nlos"]["beta_db"]
+        assert -40.0 <= nlos <= los <= -30.0, p
+
+
+def test_every_step_whose_lattice_fits_can_be_drawn(monkeypatch):
+    """The step is drawn among all of 30-60 m whose lattice has at most 300 positions, the bound included: on a
+    700 x 950 m city (brute-force counts: 300 positions at 50 m, 352 at 45 m) steps 50, 55 and 60 m all occur."""
+    # catches: suite.py `_lattice_bound(city.size, c) <= MAX_LATTICE` -> `<` (a lattice of exactly 300 left out)
+    from skyharvest.city import generate_city
+    from skyharvest.experiments import suite
+
+    spec = {"size": [700.0, 950.0], "seed": 1, "block": [80.0, 100.0], "street": 20.0, "lots": [2, 2],
+            "height_scale": 15.0, "height_range": [5.0, 30.0], "fill": 0.9}
+
+    def fixed_city(rng, altitude, name):
+        city = generate_city(**{k: tuple(v) if isinstance(v, list) else v for k, v in spec.items()}, name=name)
+        return city, {"kind": "generated", **spec}
+
+    monkeypatch.setattr(suite, "_draw_city", fixed_city)
+    monkeypatch.setitem(suite.DISTRIBUTION, "p_eurecom", 0.0)
+    fits = {c for c in range(30, 61, 5) if lattice_positions((0.0, 0.0), c, (700.0, 950.0)) <= 300}
+    assert fits == {50, 55, 60} and lattice_positions((0.0, 0.0), 50, (700.0, 950.0)) == 300
+    assert {suite.draw_scenario(3, i).params["step"] for i in range(40)} == {50.0, 55.0, 60.0}

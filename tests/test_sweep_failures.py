@@ -110,7 +110,8 @@ def test_two_scenarios_with_one_file_name(tmp_path):
     (b"\xff\xfe\x00garbage", "unreadable manifest"),
     (b'{"settings": ', "unreadable manifest"),
     (b"[1, 2]", "unreadable manifest (not a JSON object)"),
-    (b'{"version": 1}', "not a sweep manifest"),
+    (b'{"version": 1}', "not a valid manifest: settings: missing"),
+    (b'{"version": "1", "settings": {}}', "not a valid manifest: version: unsupported manifest version"),
 ])
 def test_unreadable_manifest_is_refused_and_kept(sc, reference, tmp_path, content, text, capsys):
     import shutil

@@ -56,3 +56,22 @@ def test_ray_backend_matches_the_local_one(tiny_file, tmp_path):
         a = json.loads((tmp_path / "ray" / "runs" / f"{run}.json").read_text())
         b = json.loads((tmp_path / "local" / "runs" / f"{run}.json").read_text())
         assert a["curve"] == b["curve"]
+
+
+def test_a_first_episode_tracker_never_reads_the_old_log(tmp_path):
+    """Before episode 1 there is nothing to keep: the tracker starts an empty log without reading events.jsonl,
+    so one it could not read (a FIFO left in the folder) does not stop the run, and the first episode's write
+    replaces it with the one row."""
+    # catches: tracking.py `if first_episode <= 1 or ...: return []` -> `first_episode < 1` (the FIFO read and
+    # refused: "unreadable run log")
+    import os
+
+    from skyharvest.agents.tracking import EVENTS, RunTracker
+
+    os.mkfifo(tmp_path / EVENTS)
+    tracker = RunTracker(tmp_path, "dqn", 3, first_episode=1, curve=[])
+    assert tracker.rows == []
+    tracker.episode({"real_episodes": 1, "score": 0.5, "expected_data": 2.0, "actions": [1, 0, 2]}, 1.25)
+    assert [json.loads(line) for line in (tmp_path / EVENTS).read_text().splitlines()] == [
+        {"method": "dqn", "seed": 3, "real_episodes": 1, "score": 0.5, "expected_data": 2.0, "steps": 3,
+         "localization_error_m": None, "seconds": 1.25}]

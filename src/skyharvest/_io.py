@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 import os
+import re
+import stat
 import tempfile
 from pathlib import Path
 from typing import Any, Callable
@@ -16,8 +18,11 @@ def atomic_write(path: str | os.PathLike, write: Callable[[Path], None], *, over
     path = Path(path)
     if path.exists() and not overwrite:
         raise SkyharvestError(f"{path}: already exists (refusing to overwrite; remove it or pass `overwrite=True`)")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    except OSError as exc:
+        raise SkyharvestError(f"{path}: could not be written ({exc.strerror or type(exc).__name__})") from None
     os.close(fd)
     tmp_path = Path(tmp)
     try:
@@ -25,6 +30,8 @@ def atomic_write(path: str | os.PathLike, write: Callable[[Path], None], *, over
         with open(tmp_path, "rb+") as fh:
             os.fsync(fh.fileno())
         os.replace(tmp_path, path)
+    except OSError as exc:  # name the file the user asked for, never our temporary one
+        raise SkyharvestError(f"{path}: could not be written ({exc.strerror or type(exc).__name__})") from None
     finally:
         if tmp_path.exists():
             tmp_path.unlink()
@@ -39,13 +46,95 @@ def atomic_write_json(path: str | os.PathLike, obj: Any, *, overwrite: bool = Fa
     return atomic_write_text(path, json.dumps(obj, indent=1) + "\n", overwrite=overwrite)
 
 
+def read_regular_bytes(path: str | os.PathLike, what: str, *, max_bytes: int | None = None) -> bytes:
+    """The bytes of a regular file, or one error line: a FIFO, device or directory is refused without
+    blocking (it is opened non-blocking and checked before a byte is read), and so is a file over
+    ``max_bytes`` (default ``limits.MAX_TEXT_FILE_BYTES``)."""
+    from . import limits
+
+    path = Path(path)
+    cap = limits.MAX_TEXT_FILE_BYTES if max_bytes is None else max_bytes
+    try:
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
+    except OSError as exc:
+        raise SkyharvestError(f"{path}: unreadable {what} ({exc.strerror or type(exc).__name__})") from None
+    try:
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode):
+            kind = "a directory" if stat.S_ISDIR(st.st_mode) else "not a regular file (a FIFO, device or socket)"
+            raise SkyharvestError(f"{path}: unreadable {what} ({kind})")
+        if st.st_size > cap:
+            raise SkyharvestError(f"{path}: {what} of {st.st_size} bytes is over the limit of {cap} bytes")
+        with os.fdopen(fd, "rb", closefd=False) as fh:
+            data = fh.read(cap + 1)
+    except OSError as exc:
+        raise SkyharvestError(f"{path}: unreadable {what} ({exc.strerror or type(exc).__name__})") from None
+    finally:
+        os.close(fd)
+    if len(data) > cap:
+        raise SkyharvestError(f"{path}: {what} is over the limit of {cap} bytes")
+    return data
+
+
+def check_regular_file(path: str | os.PathLike, what: str, *, max_bytes: int | None = None) -> Path:
+    """Refuse (one line) a path that is not a regular file within ``max_bytes``, for readers that open the
+    file themselves (numpy, torch): a FIFO given as a file would block them for ever."""
+    from . import limits
+
+    path = Path(path)
+    cap = limits.MAX_BINARY_FILE_BYTES if max_bytes is None else max_bytes
+    try:
+        st = os.stat(path)
+    except OSError as exc:
+        raise SkyharvestError(f"{path}: unreadable {what} ({exc.strerror or type(exc).__name__})") from None
+    if not stat.S_ISREG(st.st_mode):
+        kind = "a directory" if stat.S_ISDIR(st.st_mode) else "not a regular file (a FIFO, device or socket)"
+        raise SkyharvestError(f"{path}: unreadable {what} ({kind})")
+    if st.st_size > cap:
+        raise SkyharvestError(f"{path}: {what} of {st.st_size} bytes is over the limit of {cap} bytes")
+    return path
+
+
+def read_text(path: str | os.PathLike, what: str, *, max_bytes: int | None = None, encoding: str = "utf-8",
+              nested: bool = False) -> str:
+    """A regular text file (see ``read_regular_bytes``) decoded as UTF-8, or one error line; ``nested``: a
+    TOML or JSON text, refused when nested deeper than ``limits.MAX_NESTING`` (``check_nesting``)."""
+    data = read_regular_bytes(path, what, max_bytes=max_bytes)
+    try:
+        text = data.decode(encoding)
+    except UnicodeDecodeError as exc:
+        raise SkyharvestError(f"{path}: unreadable {what} (not UTF-8 text: byte {exc.start})") from None
+    if nested:
+        check_nesting(text, path, what)
+    return text
+
+
+_STRINGS = re.compile(r'"(?:[^"\\\n]|\\.)*"|\'[^\'\n]*\'')
+
+
+def nesting_depth(text: str) -> int:
+    """The deepest bracket nesting of a TOML or JSON text (brackets inside one-line strings are not
+    counted; elsewhere a comment's brackets only over-estimate it). Checked before the recursive parsers
+    see the text, vectorised so a large file costs milliseconds."""
+    import numpy as np
+
+    b = np.frombuffer(_STRINGS.sub("", text).encode("utf-8", "replace"), dtype=np.uint8)
+    step = np.isin(b, (ord("["), ord("{"))).astype(np.int64) - np.isin(b, (ord("]"), ord("}")))
+    return int(np.cumsum(step).max(initial=0))
+
+
+def check_nesting(text: str, path, what: str) -> None:
+    from . import limits
+
+    if nesting_depth(text) > limits.MAX_NESTING:
+        raise SkyharvestError(f"{path}: {what} nested deeper than {limits.MAX_NESTING} levels")
+
+
 def read_json_object(path: Path, what: str) -> dict:
     """A JSON object the tool wrote (manifest, run summary, error record); one error line for anything else."""
     try:
-        data = json.loads(Path(path).read_bytes())
-    except OSError as exc:
-        raise SkyharvestError(f"{path}: unreadable {what} ({exc.strerror or type(exc).__name__})") from None
-    except (ValueError, RecursionError) as exc:  # bad UTF-8, bad JSON, absurd nesting or numbers
+        data = json.loads(read_text(path, what, nested=True))
+    except (ValueError, RecursionError) as exc:  # bad JSON, absurd nesting or numbers
         raise SkyharvestError(f"{path}: unreadable {what} ({' '.join(str(exc).split())[:120]})") from None
     if not isinstance(data, dict):
         raise SkyharvestError(f"{path}: unreadable {what} (not a JSON object)")

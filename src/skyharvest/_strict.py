@@ -55,7 +55,8 @@ def field_types(cls) -> dict[str, Any]:
 @lru_cache(maxsize=None)
 def model_from_fields(name: str, fields: tuple):
     """A strict pydantic model from (name, type hint, default) triples."""
-    model = create_model(name, __config__=ConfigDict(extra="forbid", strict=True, frozen=True),
+    config = ConfigDict(extra="forbid", strict=True, frozen=True, allow_inf_nan=False)
+    model = create_model(name, __config__=config,
                          **{n: (_strict_type(h), d) for n, h, d in fields})
     model.__types__ = {n: h for n, h, _ in fields}
     return model
@@ -83,6 +84,36 @@ def _one_line(exc: ValidationError, model, where: str) -> str:
         return f"{path}: unknown key (known: {', '.join(model.model_fields)})"
     hint = model.__types__.get(key)
     got = err.get("input")
+    if err["type"] == "finite_number":  # inf / nan: legal TOML, never a usable setting
+        return f"{path}: must be a finite number (got {got!r}{' in it' if len(err['loc']) > 1 else ''})"
     if hint is not None and len(err["loc"]) > 1:  # an item of a list
         return f"{path}: must be {_type_name(hint)} (got {got!r} in it)"
     return f"{path}: must be {_type_name(hint) if hint is not None else 'valid'} (got {got!r})"
+
+
+def check_ranges(values: dict, ranges: dict, where: str, lengths: dict | None = None) -> None:
+    """Refuse a number (or an item of a list) outside ``ranges[key] = (low, high)`` (None: unbounded), or a
+    list longer than ``lengths[key]``: the resource limits of ``limits``, checked before anything is built.
+
+    Raises ``ValueError`` with one line: ``<where>.<key>: <what is wrong>``.
+    """
+    prefix = f"{where}." if where else ""
+    for key, most in (lengths or {}).items():
+        v = values.get(key)
+        if isinstance(v, (tuple, list)) and len(v) > most:
+            raise ValueError(f"{prefix}{key}: must have at most {most:,} items (a resource limit; got {len(v):,})")
+    for key, (low, high) in ranges.items():
+        v = values.get(key)
+        for x in v if isinstance(v, (tuple, list)) else (v,):
+            if isinstance(x, bool) or not isinstance(x, (int, float)):
+                continue
+            if (low is not None and x < low) or (high is not None and x > high):
+                span = (f"between {low:,} and {high:,}" if low is not None and high is not None
+                        else f">= {low:,}" if low is not None else f"<= {high:,}")
+                raise ValueError(f"{prefix}{key}: must be {span} (a resource limit; got {x!r})")
+
+
+def dense_params(widths) -> int:
+    """Weights and biases of a fully connected stack with these layer widths (input first, output last)."""
+    widths = list(widths)
+    return sum((a + 1) * b for a, b in zip(widths, widths[1:]))

@@ -15,27 +15,43 @@ The conversion (docs/model.md section 12), in the order it runs:
    x (one box per interval); neighbouring slabs with the same intervals are merged. Rectilinear footprints
    come out exact; a sloped edge costs at most ``resolution`` / 2 in x of misplaced wall. The area of the
    symmetric difference between the boxes and the footprint is the reported area error.
-5. Heights: the ``height_key`` property (a number, or a string "12", "12 m", "40 ft" / "40'"), else the
-   ``levels_key`` property x 3 m per level, else ``default_height`` if given, else the feature is refused.
+5. Heights: the ``height_key`` property (a number, or a string "12", "12 m", "12m", "12.5 metres", "40 ft",
+   "40'", or feet and inches "12'6\""), else the ``levels_key`` property x 3 m per level, else
+   ``default_height`` if given, else the feature is refused. A decimal comma ("12,5") is refused, not guessed
+   (OSM writes a decimal point; a comma may be a thousands separator). Heights are bounded:
+   ``limits.MIN_LENGTH_M`` <= h <= ``limits.MAX_BUILDING_HEIGHT_M``; an infinite or absurd value is refused.
+
+Untrusted input: the file is read through ``_io`` (no FIFOs, size and nesting bounded); a top-level ``crs``
+member is honoured (``geojson_crs``: coordinates transformed to lon/lat first; with ``crs="metric"`` it is a
+contradiction and refused); a hole that is not inside its exterior ring is refused (repairing it would turn
+the hole into a building); other invalid rings (self-intersections) are repaired by ``make_valid`` and
+counted. Counts, sides and coordinates are bounded by ``limits``, and the city is checked by the city-file
+validator before it is returned, so the tool never writes a city file it would refuse.
 """
 
 from __future__ import annotations
 
 import json
 import math
+import os
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from .city import City
-from .errors import ScenarioError
+from . import limits
+from ._io import read_text
+from .city import City, _is_number, city_from_dict
+from .errors import ScenarioError, SkyharvestError
+from .footprint_boxes import footprint, polygon_parts, slab_boxes, slab_count
+from .geojson_crs import crs_member, to_lonlat
 
 LEVEL_HEIGHT = 3.0  # metres per building level (building:levels)
 FOOT = 0.3048
 MAX_SPAN_DEG = 1.0  # a city file is a local frame: lon/lat data spanning more is refused
 _LENGTH = re.compile(r"^\s*([+]?(?:\d+(?:\.\d*)?|\.\d+)(?:[eE][+-]?\d+)?)\s*(m|metres|meters|ft|feet|')?\s*$")
+_FEET_INCHES = re.compile(r"^\s*(\d+(?:\.\d*)?)\s*'\s*(\d+(?:\.\d*)?)\s*(?:\"|'')\s*$")
 _RECT_TOL = 1e-9  # relative: a part whose area equals its envelope's is an axis-aligned rectangle
 
 
@@ -55,6 +71,9 @@ class GeojsonReport:
     dropped: int = 0  # footprints wholly outside the map
     projection: str | None = None  # the PROJ definition used (lon/lat input)
     origin_lonlat: tuple[float, float] | None = None  # lon/lat of the frame's origin (lon/lat input)
+    source_crs: str | None = None  # the file's crs member, when it had one (transformed to lon/lat first)
+    repaired: int = 0  # footprints with invalid rings (self-intersections) repaired by make_valid
+    repair_note: tuple[str, str] | None = None  # the first repaired feature and shapely's explanation
 
     @property
     def relative_area_error(self) -> float:
@@ -67,7 +86,9 @@ class GeojsonReport:
                 "worst": None if self.worst is None else {"feature": self.worst[0], "relative_area_error": self.worst[1]},
                 "heights": dict(self.heights), "clipped": self.clipped, "dropped": self.dropped,
                 "projection": self.projection,
-                "origin_lonlat": None if self.origin_lonlat is None else list(self.origin_lonlat)}
+                "origin_lonlat": None if self.origin_lonlat is None else list(self.origin_lonlat),
+                "source_crs": self.source_crs, "repaired": self.repaired,
+                "repair_note": None if self.repair_note is None else list(self.repair_note)}
 
 
 def local_projection(lon0: float, lat0: float) -> str:
@@ -77,25 +98,24 @@ def local_projection(lon0: float, lat0: float) -> str:
 
 def parse_length(value) -> float | None:
     """A height in metres from a number or an OSM-style string ("12", "12 m", "40 ft", "40'"); None if not."""
-    if isinstance(value, bool):
+    if _is_number(value):
+        return float(value)
+    if not isinstance(value, str) or len(value) > 40:
         return None
-    if isinstance(value, (int, float)):
-        return float(value) if math.isfinite(value) else None
-    if not isinstance(value, str):
+    m = _FEET_INCHES.match(value)
+    if m:
+        v = float(m.group(1)) * FOOT + float(m.group(2)) * FOOT / 12
+    elif m := _LENGTH.match(value):
+        v = float(m.group(1)) * (FOOT if m.group(2) in ("ft", "feet", "'") else 1.0)
+    else:
         return None
-    m = _LENGTH.match(value)
-    if not m:
-        return None
-    v = float(m.group(1))
-    return v * FOOT if m.group(2) in ("ft", "feet", "'") else v
+    return v if math.isfinite(v) else None  # "1e999" is a float overflow, not a height
 
 
 def _parse_levels(value) -> float | None:
-    if isinstance(value, bool):
-        return None
-    if isinstance(value, (int, float)):
-        return float(value) if math.isfinite(value) else None
-    if isinstance(value, str):
+    if _is_number(value):
+        return float(value)
+    if isinstance(value, str) and len(value) <= 40:
         try:
             v = float(value.strip())
         except ValueError:
@@ -135,7 +155,10 @@ def _label(i: int, feat) -> str:
     if isinstance(feat, dict):
         props = feat.get("properties") if isinstance(feat.get("properties"), dict) else {}
         ident = feat.get("id", props.get("@id", props.get("id")))
-    return f"features[{i}]" + (f" (id {ident})" if ident is not None else "")
+    if ident is None:
+        return f"features[{i}]"
+    plain = isinstance(ident, str) and ident.isprintable() and len(ident) <= 40
+    return f"features[{i}] (id {ident if plain else _short(ident)})"
 
 
 def _rings(geom, label: str) -> list[list[np.ndarray]]:
@@ -156,7 +179,7 @@ def _rings(geom, label: str) -> list[list[np.ndarray]]:
         for ring in poly:
             ok = isinstance(ring, (list, tuple)) and all(
                 isinstance(p, (list, tuple)) and len(p) >= 2
-                and all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in p[:2])
+                and all(_is_number(v) for v in p[:2])
                 for p in ring)
             if not ok:
                 raise ScenarioError(f"{label}: coordinates: a ring must be a list of [x, y] numbers")
@@ -169,18 +192,25 @@ def _rings(geom, label: str) -> list[list[np.ndarray]]:
 
 
 def _height(props: dict, label: str, height_key: str, levels_key: str, default: float | None) -> tuple[float, str]:
+    lo, hi = limits.MIN_LENGTH_M, limits.MAX_BUILDING_HEIGHT_M
     h = props.get(height_key)
     if not _missing(h):
         v = parse_length(h)
         if v is None or not v > 0:
             raise ScenarioError(f"{label}: {height_key}: must be a positive length in metres like 12 or \"12 m\" "
                                 f"(got {_short(h)})")
+        if not lo <= v <= hi:
+            raise ScenarioError(f"{label}: {height_key}: {v:g} m is not a building height (between {lo:g} and "
+                                f"{hi:g} m) (got {_short(h)})")
         return v, "height"
     lv = props.get(levels_key)
     if not _missing(lv):
         v = _parse_levels(lv)
         if v is None or not v > 0:
             raise ScenarioError(f"{label}: {levels_key}: must be a positive number of levels (got {_short(lv)})")
+        if not lo <= v * LEVEL_HEIGHT <= hi:
+            raise ScenarioError(f"{label}: {levels_key}: {v:g} levels x {LEVEL_HEIGHT:g} m is not a building height "
+                                f"(between {lo:g} and {hi:g} m) (got {_short(lv)})")
         return v * LEVEL_HEIGHT, "levels"
     if default is not None:
         return float(default), "default"
@@ -188,91 +218,38 @@ def _height(props: dict, label: str, height_key: str, levels_key: str, default: 
                         "(add one, or pass `default_height`)")
 
 
-# ---- geometry ----------------------------------------------------------------------------------------
-def _slab_boxes(poly, resolution: float) -> list[tuple[float, float, float, float]]:
-    """A polygon as boxes: vertical slabs at every vertex x (at most ``resolution`` wide), each holding
-    the polygon's cross-section at its middle x; neighbouring slabs with equal cross-sections merged."""
-    import shapely
-
-    xs = np.unique(np.concatenate([np.asarray(poly.exterior.coords)[:, 0]]
-                                  + [np.asarray(r.coords)[:, 0] for r in poly.interiors]))
-    edges = [xs[:1]]
-    for a, b in zip(xs[:-1], xs[1:]):
-        n = max(1, int(math.ceil((b - a) / resolution - 1e-9)))
-        edges.append(np.linspace(a, b, n + 1)[1:])
-    edges = np.concatenate(edges)
-    mids = 0.5 * (edges[:-1] + edges[1:])
-    _, y0, _, y1 = poly.bounds
-    lines = shapely.linestrings(np.stack([np.column_stack([mids, np.full_like(mids, y0 - 1.0)]),
-                                          np.column_stack([mids, np.full_like(mids, y1 + 1.0)])], axis=1))
-    cuts = shapely.intersection(poly, lines)
-    slabs = []
-    for cut in cuts:
-        ys = []
-        for part in getattr(cut, "geoms", [cut]):
-            if part.geom_type == "LineString" and not part.is_empty:
-                c = np.asarray(part.coords)[:, 1]
-                ys.append((float(c.min()), float(c.max())))
-        ys.sort()
-        merged: list[list[float]] = []
-        for lo, hi in ys:
-            if merged and lo <= merged[-1][1] + 1e-9:
-                merged[-1][1] = max(merged[-1][1], hi)
-            elif hi > lo:
-                merged.append([lo, hi])
-        slabs.append(tuple((lo, hi) for lo, hi in merged))
-    boxes, start = [], 0
-    for k in range(1, len(slabs) + 1):
-        if k == len(slabs) or not _same_intervals(slabs[k], slabs[start]):
-            boxes += [(float(edges[start]), lo, float(edges[k]), hi) for lo, hi in slabs[start]]
-            start = k
-    return boxes
-
-
-def _same_intervals(a, b) -> bool:
-    return len(a) == len(b) and all(abs(p - q) <= 1e-9 and abs(r - s) <= 1e-9 for (p, r), (q, s) in zip(a, b))
-
-
-def _polygon_parts(geom) -> list:
-    return [g for g in getattr(geom, "geoms", [geom]) if g.geom_type == "Polygon" and not g.is_empty]
-
-
 def city_from_geojson(source, crs: str = "lonlat", size: tuple[float, float] | None = None,
                       height_key: str = "height", levels_key: str = "building:levels", resolution: float = 1.0,
                       default_height: float | None = None, name: str | None = None) -> tuple[City, GeojsonReport]:
     """A ``City`` from GeoJSON building footprints (a path or the parsed object), and what it took."""
     import shapely
-    from shapely.geometry import Polygon, box
+    from shapely.geometry import box
 
     if isinstance(source, (str, Path)):
         path = Path(source)
-        where = f"GeoJSON {path}"
-        try:
-            data = json.loads(path.read_text(encoding="utf-8"))
-        except FileNotFoundError:
-            raise ScenarioError(f"{where}: not found") from None
-        except (OSError, ValueError, RecursionError) as exc:
-            raise ScenarioError(f"{where}: not readable JSON ({' '.join(str(exc).split())})") from None
-        default_name = path.stem
+        data, where, default_name = _read(path), f"GeoJSON {path}", path.stem
     else:
         data, where, default_name = source, "GeoJSON", "geojson-city"
-    if crs not in ("lonlat", "metric"):
-        raise ScenarioError(f"`crs`: must be lonlat or metric (got {crs!r})")
-    if not (isinstance(resolution, (int, float)) and math.isfinite(resolution) and resolution > 0):
-        raise ScenarioError(f"`resolution`: must be a positive number of metres (got {resolution!r})")
-    if default_height is not None and not (math.isfinite(default_height) and default_height > 0):
-        raise ScenarioError(f"`default_height`: must be > 0 (got {default_height!r})")
-    if size is not None and not all(math.isfinite(s) and s > 0 for s in size):
-        raise ScenarioError(f"`size`: must be two positive numbers (got {list(size)})")
+    _check_options(crs, size, resolution, default_height)
     feats = _features(data, where)
     if not feats:
         raise ScenarioError(f"{where}: no features")
+    if len(feats) > limits.MAX_BUILDINGS:
+        raise ScenarioError(f"{where}: {len(feats)} features, over the limit of {limits.MAX_BUILDINGS} buildings")
+    source_crs = crs_member(data, where)
+    if source_crs is not None and crs == "metric":
+        raise ScenarioError(f"{where}: the file's crs member names {source_crs}, but `crs='metric'` takes the "
+                            "coordinates as metres as they are: leave `crs` at lonlat to have them transformed")
     report = GeojsonReport(features=len(feats))
     parsed = []  # (label, polygons as ring lists, height)
     for i, feat in enumerate(feats):
         label = f"{where}: {_label(i, feat)}"
         if not isinstance(feat, dict) or feat.get("type") not in ("Feature", None):
             raise ScenarioError(f"{label}: must be a GeoJSON Feature")
+        geom = feat.get("geometry")
+        if (feat is not data and feat.get("crs") is not None) or (
+                isinstance(geom, dict) and geom is not data and geom.get("crs") is not None):
+            raise ScenarioError(f"{label}: crs: a crs member is only read at the top of the file")
         props = feat.get("properties") or {}
         if not isinstance(props, dict):
             raise ScenarioError(f"{label}: properties: must be an object")
@@ -282,24 +259,30 @@ def city_from_geojson(source, crs: str = "lonlat", size: tuple[float, float] | N
         parsed.append((label, rings, h))
 
     if crs == "lonlat":
-        parsed = _project(parsed, report, where)
+        parsed = _project(parsed, report, where, source_crs)
     allxy = np.concatenate([r for _, polys, _ in parsed for rings in polys for r in rings])
+    if not np.abs(allxy).max() <= limits.MAX_COORDINATE_M:
+        raise ScenarioError(f"{where}: coordinates beyond the limit of {limits.MAX_COORDINATE_M:g} m "
+                            f"(largest {np.abs(allxy).max():g})")
     if size is None:
         w, hgt = float(allxy[:, 0].max()), float(allxy[:, 1].max())
         if not (w > 0 and hgt > 0):
             raise ScenarioError(f"{where}: the footprints lie at x <= 0 or y <= 0: pass `size` or shift them")
+        if not (limits.MIN_LENGTH_M <= min(w, hgt) and max(w, hgt) <= limits.MAX_CITY_EXTENT_M):
+            raise ScenarioError(f"{where}: the footprints' map would be {w:g} x {hgt:g} m; each side must be "
+                                f"between {limits.MIN_LENGTH_M:g} and {limits.MAX_CITY_EXTENT_M:g} m (pass `size`)")
         size = (w, hgt)
     size = (float(size[0]), float(size[1]))
     frame = box(0.0, 0.0, *size)
 
     rows, worst = [], None
     for label, polys, h in parsed:
-        geom = shapely.make_valid(shapely.union_all([Polygon(r[0], r[1:]) for r in polys]))
-        geom = shapely.union_all(_polygon_parts(geom)) if geom.geom_type not in ("Polygon", "MultiPolygon") else geom
-        if geom.is_empty or not geom.area > 0:
-            raise ScenarioError(f"{label}: the footprint has no area")
+        geom, note = footprint(polys, label)
+        if note is not None:
+            report.repaired += 1
+            report.repair_note = report.repair_note or (label.removeprefix(f"{where}: "), note)
         inside = geom.intersection(frame)
-        parts = _polygon_parts(inside)
+        parts = polygon_parts(inside)
         if not parts or not inside.area > 0:
             report.dropped += 1
             continue
@@ -312,9 +295,13 @@ def city_from_geojson(source, crs: str = "lonlat", size: tuple[float, float] | N
                 boxes.append((x0, y0, x1, y1))
                 report.exact += 1
             else:
-                boxes += _slab_boxes(part, float(resolution))
+                if len(rows) + len(boxes) + slab_count(part, float(resolution)) > limits.MAX_BUILDINGS:
+                    raise ScenarioError(f"{label}: cutting it into slabs of `resolution` {resolution:g} m would make "
+                                        f"the city more than {limits.MAX_BUILDINGS} boxes")
+                boxes += slab_boxes(part, float(resolution))
                 report.approximated += 1
-        boxes = [b for b in boxes if b[2] > b[0] and b[3] > b[1]]
+        side = limits.MIN_LENGTH_M  # a sliver left by clipping is dropped (it counts in the area error)
+        boxes = [b for b in boxes if b[2] - b[0] >= side and b[3] - b[1] >= side]
         union = shapely.union_all([box(*b) for b in boxes])
         err = float(union.symmetric_difference(inside).area)
         report.footprint_area += float(inside.area)
@@ -323,24 +310,64 @@ def city_from_geojson(source, crs: str = "lonlat", size: tuple[float, float] | N
         if worst is None or rel > worst[1]:
             worst = (label.removeprefix(f"{where}: "), rel)
         rows += [[*b, h] for b in boxes]
+        if len(rows) > limits.MAX_BUILDINGS:
+            raise ScenarioError(f"{label}: the city has more than {limits.MAX_BUILDINGS} boxes")
     if not rows:
         raise ScenarioError(f"{where}: no footprint lies inside the map [0, {size[0]:g}] x [0, {size[1]:g}]")
     report.boxes, report.worst = len(rows), worst
     desc = (f"{report.features} footprints from {where.removeprefix('GeoJSON ')}, "
+            + (f"{report.source_crs} coordinates (the file's crs member) transformed to lon/lat, "
+               if report.source_crs else "")
             + (f"lon/lat projected by {report.projection} and shifted to the origin at lon/lat "
                f"{report.origin_lonlat[0]:.7f}, {report.origin_lonlat[1]:.7f}" if report.projection else
                "metric coordinates as given")
-            + f"; non-rectangular footprints as vertical slabs of at most {resolution:g} m")
-    city = City(name or default_name, size, np.array(rows, dtype=float),
-                {"description": desc, "source": where})
+            + f"; non-rectangular footprints as vertical slabs of at most {resolution:g} m"
+            + (f"; {report.repaired} footprints with invalid rings repaired (first {report.repair_note[0]}: "
+               f"{report.repair_note[1]})" if report.repaired else ""))
+    city = City(name or default_name, size, np.array(rows, dtype=float), {"description": desc, "source": where})
+    # The city-file validator has the last word: a city it would refuse on reading is refused here.
+    city_from_dict(city.to_dict(), origin=f"{where}: the converted city")
     return city, report
 
 
-def _project(parsed, report: GeojsonReport, where: str):
-    """lon/lat -> the local transverse Mercator frame, origin at the projected footprints' SW corner."""
+def _read(path: Path):
+    if not os.path.lexists(path):
+        raise ScenarioError(f"GeoJSON {path}: not found")
+    try:
+        text = read_text(path, "GeoJSON file", nested=True)
+    except SkyharvestError as exc:
+        raise ScenarioError(f"GeoJSON {str(exc).replace('GeoJSON file', 'file', 1)}") from None
+    try:
+        return json.loads(text)
+    except (ValueError, RecursionError) as exc:
+        raise ScenarioError(f"GeoJSON {path}: not readable JSON ({' '.join(str(exc).split())[:120]})") from None
+
+
+def _check_options(crs, size, resolution, default_height) -> None:
+    short, ext = limits.MIN_LENGTH_M, limits.MAX_CITY_EXTENT_M
+    if crs not in ("lonlat", "metric"):
+        raise ScenarioError(f"`crs`: must be lonlat or metric (got {crs!r:.40})")
+    if not (_is_number(resolution) and short <= resolution <= ext):
+        raise ScenarioError(f"`resolution`: must be between {short:g} and {ext:g} m (got {resolution!r:.40})")
+    if default_height is not None and not (_is_number(default_height)
+                                           and short <= default_height <= limits.MAX_BUILDING_HEIGHT_M):
+        raise ScenarioError(f"`default_height`: must be between {short:g} and {limits.MAX_BUILDING_HEIGHT_M:g} m "
+                            f"(got {default_height!r:.40})")
+    if size is not None and not (len(size) == 2 and all(_is_number(s) and short <= s <= ext for s in size)):
+        raise ScenarioError(f"`size`: must be two sides between {short:g} and {ext:g} m (got {list(size)})")
+
+
+def _project(parsed, report: GeojsonReport, where: str, source_crs: str | None = None):
+    """lon/lat (or the file's crs, via lon/lat) -> the local transverse Mercator frame, origin at the
+    projected footprints' SW corner."""
     from pyproj import Transformer
 
     allxy = np.concatenate([r for _, polys, _ in parsed for rings in polys for r in rings])
+    if source_crs is not None:
+        lonlat, report.source_crs = to_lonlat(source_crs, allxy, where)
+        it = iter(np.split(lonlat, np.cumsum([len(r) for _, polys, _ in parsed for rings in polys for r in rings])))
+        parsed = [(label, [[next(it) for _ in rings] for rings in polys], h) for label, polys, h in parsed]
+        allxy = lonlat
     lon, lat = allxy[:, 0], allxy[:, 1]
     if not ((np.abs(lon) <= 180).all() and (np.abs(lat) <= 90).all()):
         raise ScenarioError(f"{where}: coordinates outside lon/lat range (|lon| <= 180, |lat| <= 90): "

@@ -13,14 +13,44 @@ building corner as a wedge (diffraction needs adjacent faces that share an edge)
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import connected_components
 
+from . import limits
 from .city import City
+from .errors import ScenarioError
 
 # For an axis a, the two other axes (u, v) with (u, v, a) right-handed: e_u x e_v = e_a.
 _OTHER_AXES = {0: (1, 2), 1: (2, 0), 2: (0, 1)}
+
+
+_DENSE = 2_000  # up to this many boxes, touching pairs come from one dense comparison
+_MAX_PAIRS = 50_000_000  # touching pairs of a city (a crafted pile of overlapping boxes is refused)
+
+
+def _touching_pairs(b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Index pairs (i, j) of boxes whose closed footprints meet: a dense comparison for a small city, an
+    R-tree (memory in pairs, not boxes squared) for a large one."""
+    if len(b) <= _DENSE:
+        touch = ((b[:, None, 0] <= b[None, :, 2]) & (b[None, :, 0] <= b[:, None, 2])
+                 & (b[:, None, 1] <= b[None, :, 3]) & (b[None, :, 1] <= b[:, None, 3]))
+        return np.nonzero(touch)
+    import shapely
+
+    geoms = shapely.box(b[:, 0], b[:, 1], b[:, 2], b[:, 3])
+    tree = shapely.STRtree(geoms)
+    ii, jj, total = [], [], 0
+    for lo in range(0, len(b), 10_000):
+        q, j = tree.query(geoms[lo:lo + 10_000], predicate="intersects")
+        total += len(q)
+        if total > _MAX_PAIRS:
+            raise ScenarioError(f"city mesh: more than {_MAX_PAIRS} pairs of touching buildings")
+        ii.append(q + lo)
+        jj.append(j)
+    return np.concatenate(ii), np.concatenate(jj)
 
 
 def box_clusters(boxes: np.ndarray) -> list[np.ndarray]:
@@ -28,21 +58,27 @@ def box_clusters(boxes: np.ndarray) -> list[np.ndarray]:
     b = np.asarray(boxes, dtype=float).reshape(-1, 5)
     if len(b) == 0:
         return []
-    touch = ((b[:, None, 0] <= b[None, :, 2]) & (b[None, :, 0] <= b[:, None, 2])
-             & (b[:, None, 1] <= b[None, :, 3]) & (b[None, :, 1] <= b[:, None, 3]))
-    n, label = connected_components(csr_matrix(touch), directed=False)
-    return [np.flatnonzero(label == c) for c in range(n)]
+    i, j = _touching_pairs(b)
+    graph = csr_matrix((np.ones(len(i), dtype=np.int8), (i, j)), shape=(len(b), len(b)))
+    n, label = connected_components(graph, directed=False)
+    order = np.argsort(label, kind="stable")
+    return np.split(order, np.cumsum(np.bincount(label, minlength=n))[:-1])
 
 
 def _cluster_quads(b: np.ndarray) -> np.ndarray:
     """(Q, 4, 3) boundary quads of the union of the boxes b, outward winding, ground faces left out."""
     grids = (np.unique(np.r_[b[:, 0], b[:, 2]]), np.unique(np.r_[b[:, 1], b[:, 3]]),
              np.unique(np.r_[0.0, b[:, 4]]))
-    mids = [(g[:-1] + g[1:]) / 2 for g in grids]
-    solid = np.zeros(tuple(len(m) for m in mids), dtype=bool)
-    for x0, y0, x1, y1, h in b:
-        solid |= (((mids[0] > x0) & (mids[0] < x1))[:, None, None] & ((mids[1] > y0) & (mids[1] < y1))[None, :, None]
-                  & (mids[2] < h)[None, None, :])
+    shape = tuple(len(g) - 1 for g in grids)
+    cells = math.prod(shape)
+    if cells > limits.MAX_MESH_CELLS:
+        raise ScenarioError(f"city mesh: a cluster of {len(b)} touching buildings needs {cells} grid cells, over "
+                            f"the limit of {limits.MAX_MESH_CELLS}")
+    solid = np.zeros(shape, dtype=bool)
+    # The grids hold every box coordinate exactly, so a box is the block of cells between its indices.
+    idx = [np.searchsorted(grids[a], b[:, c]) for a, c in ((0, 0), (0, 2), (1, 1), (1, 3), (2, 4))]
+    for ix0, ix1, iy0, iy1, iz in zip(*idx):
+        solid[ix0:ix1, iy0:iy1, :iz] = True
     padded = np.pad(solid, 1).astype(np.int8)
     out = []
     for ax in range(3):

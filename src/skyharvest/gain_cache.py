@@ -6,11 +6,13 @@ the map depends on (city boxes and size, node position, radio-map grid, ray-trac
 versions of sionna-rt, mitsuba, drjit and of skyharvest's solver code). Any change of an input gives
 another hash, so a stale entry is never read.
 
-Entries are written atomically (``_io.atomic_write``: a whole file or none) and are data only: numpy's
-``.npz`` read with ``allow_pickle=False`` (nothing read back can run code). On reading, the stored key
-must equal the expected key exactly and the array must have the expected shape, be finite and >= 0;
-otherwise the entry is treated as corrupt: a ``CacheWarning`` is issued, the map is traced again and the
-file replaced.
+Entries are written atomically (``_io.atomic_write``: a whole file or none) and are data only: an
+``.npz`` of the key, the map and the SHA-256 of the map's bytes, read back by ``npz_archive.read_npz``
+(headers checked before anything is allocated, nothing unpickled). On reading, the stored key must equal
+the expected key exactly, the checksum must match the data, and the array must have the expected shape,
+be finite and >= 0. Anything else (a torn or damaged file, a FIFO or directory at the path, tampered
+values, an entry of an older version without a checksum) is a cache miss: a ``CacheWarning`` is issued,
+the map is traced again and the file replaced. A cache that cannot be written is only a warning too.
 
 Folder: ``$SKYHARVEST_CACHE_DIR`` if set, else ``$XDG_CACHE_HOME/skyharvest``, else
 ``~/.cache/skyharvest``. ``SKYHARVEST_NO_CACHE=1`` (or the CLI's ``--no-cache``, or ``cache=False`` in
@@ -23,13 +25,14 @@ import hashlib
 import json
 import os
 import warnings
-import zipfile
 from collections import OrderedDict
 from pathlib import Path
 
 import numpy as np
 
 from ._io import atomic_write
+from .errors import SkyharvestError
+from .npz_archive import read_npz
 
 ENV_DIR = "SKYHARVEST_CACHE_DIR"
 ENV_DISABLE = "SKYHARVEST_NO_CACHE"
@@ -75,22 +78,24 @@ def load(key: dict, shape: tuple[int, ...], kind: str = "raytraced") -> np.ndarr
         _memo.move_to_end(h)
         return _memo[h].copy()
     path = cache_dir() / kind / f"{h}.npz"
-    if not path.exists():
+    if not path.exists() and not path.is_symlink():
         return None
+    members = {"key": ("U", ()), "data": ("f", tuple(int(n) for n in shape)), "sha256": ("U", ())}
     try:
-        with np.load(path, allow_pickle=False) as z:
-            if sorted(z.files) != ["data", "key"]:
-                raise ValueError(f"unexpected members {sorted(z.files)}")
-            stored_key = str(z["key"][()])
-            data = np.array(z["data"])
-    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as exc:
-        warnings.warn(f"ray-tracing cache {path}: unreadable ({exc}); tracing again", CacheWarning, stacklevel=2)
+        entry = read_npz(path, "ray-tracing cache", members)
+    except SkyharvestError as exc:
+        if "missing 'sha256'" in str(exc):
+            exc = f"ray-tracing cache {path}: an entry of an older version, without a checksum"
+        warnings.warn(f"{exc}; tracing again", CacheWarning, stacklevel=2)
         return None
+    stored_key, data, stored_sum = str(entry["key"]), entry["data"], str(entry["sha256"])
     problem = None
     if stored_key != canonical(key):
         problem = "its key differs from the expected one"
-    elif data.dtype != np.float64 or data.shape != tuple(shape):
-        problem = f"holds a {data.dtype} array of shape {data.shape}, expected float64 {tuple(shape)}"
+    elif data.dtype != np.float64:
+        problem = f"holds a {data.dtype} array, expected float64"
+    elif stored_sum != checksum(data):
+        problem = "its data do not match their checksum"
     elif not (np.isfinite(data).all() and (data >= 0).all()):
         problem = "holds negative or non-finite gains"
     if problem:
@@ -100,17 +105,27 @@ def load(key: dict, shape: tuple[int, ...], kind: str = "raytraced") -> np.ndarr
     return data.copy()
 
 
-def store(key: dict, data: np.ndarray, kind: str = "raytraced") -> Path:
-    """Write (or replace) the entry for ``key`` atomically."""
+def checksum(data: np.ndarray) -> str:
+    """SHA-256 (hex) of a map's float64 bytes in C order: a changed value changes it."""
+    return hashlib.sha256(np.ascontiguousarray(data, dtype="<f8").tobytes()).hexdigest()
+
+
+def store(key: dict, data: np.ndarray, kind: str = "raytraced") -> Path | None:
+    """Write (or replace) the entry for ``key`` atomically; None (and a CacheWarning) if it cannot be written."""
     data = np.ascontiguousarray(data, dtype=np.float64)
     path = entry_path(key, kind)
 
     def write(tmp: Path) -> None:
         with open(tmp, "wb") as fh:
-            np.savez(fh, key=np.array(canonical(key)), data=data)
+            np.savez(fh, key=np.array(canonical(key)), data=data, sha256=np.array(checksum(data)))
 
-    atomic_write(path, write, overwrite=True)
     _remember(digest(key), data)
+    try:
+        atomic_write(path, write, overwrite=True)
+    except (OSError, SkyharvestError) as exc:  # a read-only cache, a directory at the path: used, not kept
+        reason = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc).rsplit(" (", 1)[-1].rstrip(")")
+        warnings.warn(f"ray-tracing cache {path}: cannot write ({reason}); not cached", CacheWarning, stacklevel=2)
+        return None
     return path
 
 

@@ -12,7 +12,9 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
+from . import limits
 from .city import City
+from .errors import ScenarioError
 
 
 def _as_segments(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -184,6 +186,11 @@ class LosIndex:
         ix1 = np.clip(np.floor((boxes[:, 2] + pad - ox) / cell).astype(int), 0, self.ncx - 1)
         iy0 = np.clip(np.floor((boxes[:, 1] - pad - oy) / cell).astype(int), 0, self.ncy - 1)
         iy1 = np.clip(np.floor((boxes[:, 3] + pad - oy) / cell).astype(int), 0, self.ncy - 1)
+        entries = int(np.sum((ix1 - ix0 + 1).astype(np.int64) * (iy1 - iy0 + 1)))
+        if entries > limits.MAX_LOS_ENTRIES or self.ncx * self.ncy > limits.MAX_LOS_ENTRIES:
+            raise ScenarioError(f"city: {len(boxes)} buildings over a {ex - ox:g} x {ey - oy:g} m grid need "
+                                f"{max(entries, self.ncx * self.ncy):,} line-of-sight index entries (at most "
+                                f"{limits.MAX_LOS_ENTRIES:,}); use fewer or smaller buildings")
         cells, items = [], []
         for j in range(len(boxes)):
             gx, gy = np.meshgrid(np.arange(ix0[j], ix1[j] + 1), np.arange(iy0[j], iy1[j] + 1))

@@ -42,6 +42,7 @@ from . import _llvm, gain_cache
 from .city import City
 from .city_mesh import city_mesh, ground_mesh
 from .errors import ScenarioError, SkyharvestError
+from .limits import MAX_CELLS  # radio-map cells per node (memory: 8 bytes each, several copies)
 
 SOLVER_VERSION = 1  # bump when the mesh or the solver call changes: cached maps of older code are then ignored
 SPEED_OF_LIGHT = 299_792_458.0
@@ -49,7 +50,6 @@ GROUND_THICKNESS_M = 10.0
 WALL_NUDGE_M = 0.01  # a node standing on a wall transmits from 1 cm in front of it
 VARIANT = "llvm_ad_mono_polarized"
 LIBRARIES = ("sionna-rt", "mitsuba", "drjit")
-MAX_CELLS = 4_000_000  # radio-map cells per node (memory: 8 bytes each, several copies)
 
 # ITU-R P.2040-3 Table 3 materials as implemented by Sionna RT 2.2.0 (sionna.rt.radio_materials.itu), with
 # the frequency ranges (GHz) where each is defined; kept here so scenarios are validated without importing

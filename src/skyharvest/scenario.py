@@ -8,7 +8,7 @@ are refused), is ``scenario_spec``. Every failure is a ``ScenarioError`` whose m
 
 from __future__ import annotations
 
-import math
+import re
 import tomllib
 from dataclasses import dataclass
 from functools import cached_property
@@ -20,11 +20,12 @@ from pydantic import ValidationError
 
 from .channel import PathLoss, Radio, SegmentedChannel
 from .city import HEIGHT, X_MAX, X_MIN, Y_MAX, Y_MIN, City, builtin_city, generate_city, load_city
-from .errors import ScenarioError
+from ._io import check_nesting, read_text
+from .errors import ScenarioError, SkyharvestError
 from .scenario_spec import (CHANNEL_MODELS, ChannelSpec, CitySpec, GeneratorSpec,  # noqa: F401 (re-exported)
-                            MapErrorsSpec, MaterialsSpec, NodeSpec, Pair, PositivePair, RayTracedChannelSpec,
+                            MapErrorsSpec, MaterialsSpec, NodeSpec, Pair, RayTracedChannelSpec,
                             RayTracingSpec, SafetySpec, ScenarioSpec, SegmentSpec, ShadowingSpec, UavSpec,
-                            _first_error)
+                            _first_error, size_problem)
 
 BUILTIN_SCENARIOS = ("paper", "paper-raytraced", "one-anchor-nlos", "wide-tall-anchor", "round-trip", "long-mission")
 
@@ -136,20 +137,23 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
     if path is None:
         ref = resources.files("skyharvest") / "data" / "scenarios" / f"{name_or_path}.toml"
         return scenario_from_text(ref.read_text(), origin=f"builtin scenario {name_or_path}", base=None)
-    try:
-        text = path.read_text()
-    except FileNotFoundError:
+    if not path.exists() and not path.is_symlink():
         builtin = f" (builtin scenarios: {', '.join(BUILTIN_SCENARIOS)})"
-        raise ScenarioError(f"{path}: scenario file not found{builtin}") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ScenarioError(f"{path}: cannot read scenario ({_one_line(str(exc))})") from None
+        raise ScenarioError(f"{path}: scenario file not found{builtin}")
+    try:  # a FIFO, device or oversized file is refused without blocking or reading it whole
+        text = read_text(path, "scenario file")
+    except SkyharvestError as exc:
+        raise ScenarioError(_one_line(str(exc))) from None
     return scenario_from_text(text, origin=str(path), base=path.resolve().parent)
 
 
 def scenario_from_text(text: str, origin: str = "scenario", base: Path | None = None) -> Scenario:
     try:
+        check_nesting(text, origin, "scenario")  # tomllib recurses once per level: refuse deep files first
         raw = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
+    except SkyharvestError as exc:
+        raise ScenarioError(_one_line(str(exc))) from None
+    except (tomllib.TOMLDecodeError, RecursionError) as exc:
         raise ScenarioError(f"{origin}: not valid TOML ({_one_line(str(exc))})") from None
     return scenario_from_dict(raw, origin=origin, base=base)
 
@@ -187,10 +191,13 @@ def _load_city(c: CitySpec, origin: str, base: Path | None) -> City:
                 text = str(exc).removeprefix("city file ")
                 raise ScenarioError(f"city.file: {_one_line(text)}") from None
         g = c.generator
-        return generate_city(
-            size=tuple(g.size), seed=g.seed, block=tuple(g.block), street=g.street, lots=tuple(g.lots),
-            height_scale=g.height_scale, height_range=tuple(g.height_range), fill=g.fill,
-        )
+        try:
+            return generate_city(
+                size=tuple(g.size), seed=g.seed, block=tuple(g.block), street=g.street, lots=tuple(g.lots),
+                height_scale=g.height_scale, height_range=tuple(g.height_range), fill=g.fill,
+            )
+        except ScenarioError as exc:  # generate_city names its parameter (`block`: ...): name the key
+            raise ScenarioError(re.sub(r"^`(\w+)`", r"city.generator.\1", str(exc))) from None
     except ScenarioError as exc:
         raise ScenarioError(f"{origin}: {exc}") from None
     except (ValueError, MemoryError) as exc:  # a generator setting numpy cannot honour
@@ -203,6 +210,9 @@ def _check_against_city(spec: ScenarioSpec, city: City, origin: str) -> None:
 
     u = spec.uav
     lx, ly = city.size
+    problem = size_problem(spec, (lx, ly))  # lattice, planning and link tables, radio map: before any is built
+    if problem:
+        fail(problem)
     for key in ("start", "end"):
         x, y = getattr(u, key)
         if not bool(city.inside_map(np.array([x, y]))[0]):
@@ -220,18 +230,6 @@ def _check_against_city(spec: ScenarioSpec, city: City, origin: str) -> None:
             fail(f"nodes[{i}].position: {n.position} is inside a building")
         if _inside_union(city, xy, h):
             fail(f"nodes[{i}].position: {n.position} is inside a building (on a wall between touching buildings)")
-    if not math.isfinite(u.battery):
-        fail("uav.battery: must be finite")
-    if spec.channel.model == "raytraced":
-        from .raytracing import MAX_CELLS, margin_cells
-
-        rt = spec.channel.raytracing
-        cell = rt.cell(u)
-        margin = 2 * margin_cells(rt.smoothing_m, cell) + 2
-        cells = (lx / cell + margin) * (ly / cell + margin)
-        if cells > MAX_CELLS:
-            fail(f"channel.raytracing.cell_size: {cell:g} m gives about {cells:,.0f} radio-map cells per node "
-                 f"over the map (at most {MAX_CELLS:,})")
 
 
 def _inside_union(city: City, xy: np.ndarray, z: float) -> bool:

@@ -15,10 +15,22 @@ from typing import Annotated, Literal, Union
 from pydantic import (BaseModel, ConfigDict, Discriminator, Field, Tag, ValidationError, field_validator,
                       model_validator)
 
+from .limits import (MAX_ABS_DB, MAX_BATTERY_STEPS, MAX_BUILDING_HEIGHT_M, MAX_BUILDINGS, MAX_CELLS, MAX_CITY_EXTENT_M, MAX_COORDINATE_M,
+                     MAX_LATTICE_CELLS, MAX_NODES, MAX_PLAN_STATES, MAX_SAMPLE_LINKS, MAX_SAMPLES_PER_STEP,
+                     MAX_SIGMA_DB, MIN_LENGTH_M)
+
 CHANNEL_MODELS = ("segmented", "raytraced")
 
-Pair = Annotated[list[float], Field(min_length=2, max_length=2)]
-PositivePair = Annotated[list[Annotated[float, Field(gt=0)]], Field(min_length=2, max_length=2)]
+# Every number is bounded by the resource limits (limits.py, docs/model.md "Limits"), so a valid file is one
+# the tool can build and solve in this machine's memory: nothing downstream overflows, hangs or allocates
+# without bound.
+Coordinate = Annotated[float, Field(ge=-MAX_COORDINATE_M, le=MAX_COORDINATE_M)]
+Height = Annotated[float, Field(ge=0, le=MAX_COORDINATE_M)]
+Length = Annotated[float, Field(ge=MIN_LENGTH_M, le=MAX_CITY_EXTENT_M)]  # a side, a step, a cell
+Decibels = Annotated[float, Field(ge=-MAX_ABS_DB, le=MAX_ABS_DB)]
+Sigma = Annotated[float, Field(gt=0, le=MAX_SIGMA_DB)]
+Pair = Annotated[list[Coordinate], Field(min_length=2, max_length=2)]
+LengthPair = Annotated[list[Length], Field(min_length=2, max_length=2)]
 
 
 class _Strict(BaseModel):
@@ -30,13 +42,14 @@ class _Strict(BaseModel):
 class GeneratorSpec(_Strict):
     """Procedural Manhattan city (docs/model.md section 3); every number is a parameter."""
 
-    size: PositivePair = [600.0, 800.0]
+    size: LengthPair = [600.0, 800.0]
     seed: int = Field(0, ge=0)  # numpy's default_rng refuses negative seeds
-    block: PositivePair = [80.0, 100.0]
-    street: float = Field(20.0, ge=0)
-    lots: Annotated[list[Annotated[int, Field(ge=1)]], Field(min_length=2, max_length=2)] = [2, 2]
-    height_scale: float = Field(15.0, gt=0)
-    height_range: PositivePair = [5.0, 40.0]
+    block: LengthPair = [80.0, 100.0]
+    street: float = Field(20.0, ge=0, le=MAX_CITY_EXTENT_M)
+    lots: Annotated[list[Annotated[int, Field(ge=1, le=MAX_BUILDINGS)]], Field(min_length=2, max_length=2)] = [2, 2]
+    height_scale: float = Field(15.0, gt=0, le=MAX_BUILDING_HEIGHT_M)
+    height_range: Annotated[list[Annotated[float, Field(gt=0, le=MAX_BUILDING_HEIGHT_M)]],
+                            Field(min_length=2, max_length=2)] = [5.0, 40.0]
     fill: float = Field(1.0, ge=0, le=1)
 
     @field_validator("height_range")
@@ -45,6 +58,21 @@ class GeneratorSpec(_Strict):
         if v[0] > v[1]:
             raise ValueError("must be [low, high] with low <= high")  # _first_error appends (got ...)
         return v
+
+    @model_validator(mode="after")
+    def _buildings_bounded(self):
+        n = self.buildings_bound()
+        if n > MAX_BUILDINGS:
+            raise ValueError(f"lots: {self.lots} lots per block over a {self.size[0]:g} x {self.size[1]:g} m city of "
+                             f"{self.block[0]:g} x {self.block[1]:g} m blocks give up to {n:,} buildings "
+                             f"(at most {MAX_BUILDINGS:,})")
+        return self
+
+    def buildings_bound(self) -> int:
+        """An upper bound on the buildings ``city.generate_city`` makes (blocks per axis x lots)."""
+        from .city import generated_buildings_bound
+
+        return generated_buildings_bound(self.size, self.block, self.street, self.lots)
 
 
 class CitySpec(_Strict):
@@ -63,10 +91,10 @@ class CitySpec(_Strict):
 class UavSpec(_Strict):
     start: Pair
     end: Pair
-    altitude: float = Field(gt=0)
-    step: float = Field(gt=0)
-    battery: float  # > 0 and a multiple of 0.5, checked below with one message for both
-    samples_per_step: int = Field(ge=1)
+    altitude: float = Field(gt=0, le=MAX_COORDINATE_M)
+    step: Length
+    battery: float = Field(le=MAX_BATTERY_STEPS)  # > 0 and a multiple of 0.5, checked below with one message
+    samples_per_step: int = Field(ge=1, le=MAX_SAMPLES_PER_STEP)
 
     @field_validator("battery")
     @classmethod
@@ -90,17 +118,17 @@ class UavSpec(_Strict):
 
 
 class SegmentSpec(_Strict):
-    alpha: float = Field(gt=0)
-    beta_db: float
-    sigma_db: float = Field(gt=0)
+    alpha: float = Field(gt=0, le=MAX_ABS_DB / 10)  # 10 alpha is dB per decade of distance
+    beta_db: Decibels
+    sigma_db: Sigma
 
 
 class ChannelSpec(_Strict):
     # model is left out of dumps, so the measurement-log fingerprint of a segmented scenario is unchanged
     model: Literal["segmented"] = Field("segmented", exclude=True)
-    tx_power_dbm: float
-    noise_dbm: float
-    node_height: float = Field(0.0, ge=0)
+    tx_power_dbm: Decibels
+    noise_dbm: Decibels
+    node_height: Height = 0.0
     los: SegmentSpec
     nlos: SegmentSpec
 
@@ -115,7 +143,7 @@ class ChannelSpec(_Strict):
 class ShadowingSpec(_Strict):
     """A LoS class of the ray-traced channel: only its shadowing spread, the mean gain is ray-traced."""
 
-    sigma_db: float = Field(gt=0)
+    sigma_db: Sigma
 
     @model_validator(mode="before")
     @classmethod
@@ -142,10 +170,10 @@ class RayTracingSpec(_Strict):
     refraction: bool = False  # transmission through walls
     samples: int = Field(4_000_000, ge=1_000, le=1_000_000_000)  # rays per node
     seed: int = Field(0, ge=0, le=2**31 - 1)
-    cell_size: float | None = Field(None, gt=0)  # metres; default uav.step / uav.samples_per_step
-    smoothing_m: float = Field(5.0, ge=0)  # sd of the Gaussian window over the radio map
-    wall_thickness: float = Field(0.2, gt=0)  # metres
-    floor_db: float = -150.0  # gain of a link with no ray at all
+    cell_size: float | None = Field(None, gt=0, le=MAX_CITY_EXTENT_M)  # metres; default step / samples_per_step
+    smoothing_m: float = Field(5.0, ge=0, le=MAX_CITY_EXTENT_M)  # sd of the Gaussian window over the radio map
+    wall_thickness: float = Field(0.2, gt=0, le=MAX_CITY_EXTENT_M)  # metres
+    floor_db: Decibels = -150.0  # gain of a link with no ray at all
     materials: MaterialsSpec = MaterialsSpec()
 
     def cell(self, uav: UavSpec) -> float:
@@ -165,9 +193,9 @@ class RayTracingSpec(_Strict):
 
 class RayTracedChannelSpec(_Strict):
     model: Literal["raytraced"]
-    tx_power_dbm: float
-    noise_dbm: float
-    node_height: float = Field(0.0, ge=0)
+    tx_power_dbm: Decibels
+    noise_dbm: Decibels
+    node_height: Height = 0.0
     los: ShadowingSpec
     nlos: ShadowingSpec
     raytracing: RayTracingSpec = RayTracingSpec()
@@ -189,7 +217,7 @@ def _channel_model(value) -> str:
 class MapErrorsSpec(_Strict):
     """[map_errors]: how the 3D map the UAV knows differs from the true city (meaning: map_errors.py)."""
 
-    height_sd: float = Field(0.0, ge=0)  # metres of Gaussian noise on each building's height
+    height_sd: float = Field(0.0, ge=0, le=MAX_COORDINATE_M)  # metres of Gaussian noise on each building's height
     missing: float = Field(0.0, ge=0, le=1)  # fraction of the true buildings absent from the map
     added: float = Field(0.0, ge=0, le=1)  # phantom buildings, as a fraction of the true count
     seed: int = Field(0, ge=0)
@@ -210,7 +238,7 @@ class ScenarioSpec(_Strict):
     uav: UavSpec
     channel: Annotated[Union[Annotated[ChannelSpec, Tag("segmented")],
                              Annotated[RayTracedChannelSpec, Tag("raytraced")]], Discriminator(_channel_model)]
-    nodes: Annotated[list[NodeSpec], Field(min_length=1)]
+    nodes: Annotated[list[NodeSpec], Field(min_length=1, max_length=MAX_NODES)]
     safety: SafetySpec = SafetySpec()
     map_errors: MapErrorsSpec | None = None
 
@@ -228,6 +256,45 @@ class ScenarioSpec(_Strict):
         if not any(n.known for n in v):
             raise ValueError("needs at least one anchor (a node with known = true)")
         return v
+
+    @model_validator(mode="after")
+    def _sizes_of_generated_city(self):
+        if self.city.generator is not None:  # a file or builtin city: checked once loaded (scenario.py)
+            problem = size_problem(self, tuple(self.city.generator.size))
+            if problem:
+                raise ValueError(problem)
+        return self
+
+
+def size_problem(spec: ScenarioSpec, size: tuple[float, float]) -> str | None:
+    """What the scenario would allocate over a city of ``size`` metres, against the limits: "key: reason",
+    or None. Upper bounds computed from the numbers alone, before any table is built."""
+    u, (lx, ly) = spec.uav, size
+    if max(lx, ly) > MAX_CITY_EXTENT_M:
+        return f"city: a {lx:g} x {ly:g} m map is over the limit of {MAX_CITY_EXTENT_M:g} m a side"
+    positions = (math.floor(lx / u.step) + 1) * (math.floor(ly / u.step) + 1)
+    if positions > MAX_LATTICE_CELLS:
+        return (f"uav.step: {u.step:g} m over the {lx:g} x {ly:g} m map gives {positions:,} lattice positions "
+                f"(at most {MAX_LATTICE_CELLS:,})")
+    states = positions * (round(2 * u.battery) + 1)
+    if states > MAX_PLAN_STATES:
+        return (f"uav.battery: {u.battery:g} over {positions:,} lattice positions gives {states:,} planning states "
+                f"(at most {MAX_PLAN_STATES:,})")
+    links = positions * (2 * u.samples_per_step - 1) * len(spec.nodes)
+    if links > MAX_SAMPLE_LINKS:
+        return (f"uav.samples_per_step: {u.samples_per_step} samples per step to {len(spec.nodes)} nodes over "
+                f"{positions:,} lattice positions give about {links:,} links (at most {MAX_SAMPLE_LINKS:,})")
+    if spec.channel.model == "raytraced":
+        from .raytracing import margin_cells
+
+        rt = spec.channel.raytracing
+        cell = rt.cell(u)
+        margin = 2 * margin_cells(rt.smoothing_m, cell) + 2
+        cells = (lx / cell + margin) * (ly / cell + margin)
+        if cells > MAX_CELLS:
+            return (f"channel.raytracing.cell_size: {cell:g} m gives about {cells:,.0f} radio-map cells per node "
+                    f"over the map (at most {MAX_CELLS:,})")
+    return None
 
 
 def _format_loc(loc: tuple) -> str:

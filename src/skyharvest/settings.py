@@ -149,6 +149,7 @@ class TrainConfig:
         for ok, msg in checks:
             if not ok:
                 raise ValueError(msg)
+        _check_limits(self)
 
 def _dqn_checks(d: DQNConfig, where: str) -> list[tuple[bool, str]]:
     return [
@@ -165,6 +166,45 @@ def _dqn_checks(d: DQNConfig, where: str) -> list[tuple[bool, str]]:
         (d.temperature > 0, f"{where}.temperature: must be > 0"),
     ]
 
+
+def _limit_ranges():
+    """Section -> key -> (low, high): the resource limits (limits.py) each setting is held to."""
+    from . import limits as L
+
+    it, rep = (0, L.MAX_ITERATIONS), (0, L.MAX_REPEATS)
+    side = (1, int(L.MAX_LATTICE_CELLS ** 0.5))  # a map side in cells: never beyond a square lattice's
+    dqn = {"hidden": (1, L.MAX_HIDDEN), "batch_size": (1, L.MAX_BATCH), "buffer_size": (1, L.MAX_BUFFER),
+           "target_sync": it, "updates_per_step": it, "learning_starts": (0, L.MAX_BUFFER)}
+    map_dqn = {**dqn, "local_size": side, "global_scaling": side, "conv_layers": (0, L.MAX_LAYERS),
+               "conv_kernels": (1, L.MAX_HIDDEN), "conv_kernel_size": side}
+    model = {"sim_episodes": it, "sim_min_episodes": it, "sim_max_episodes": it, "sim_sync_steps": it,
+             "sim_parallel": (1, L.MAX_BATCH), "plan_samples": rep,
+             "explore_uncertainty_m": (0, L.MAX_CITY_EXTENT_M), "explore_channel_db": (0, L.MAX_ABS_DB)}
+    top = {"torch_threads": (1, L.MAX_THREADS)}
+    return {"dqn": dqn, "map_dqn": map_dqn, "model": model, "": top}
+
+
+def _check_limits(cfg: "TrainConfig") -> None:
+    """Refuse sizes beyond the resource limits (ValueError naming the key), before anything is allocated."""
+    from . import limits
+    from ._strict import check_ranges, dense_params
+
+    values = {"dqn": asdict(cfg.dqn), "map_dqn": asdict(cfg.map_dqn), "model": asdict(cfg.model),
+              "": {"torch_threads": cfg.torch_threads}}
+    for where, ranges in _limit_ranges().items():
+        check_ranges(values[where], ranges, where, lengths={"hidden": limits.MAX_LAYERS})
+    for where in ("dqn", "map_dqn"):
+        hidden = getattr(cfg, where).hidden
+        n = dense_params([1, *hidden, 5])  # a lower bound: the input layer's width depends on the scenario
+        if n > limits.MAX_NETWORK_PARAMS:
+            raise ValueError(f"{where}.hidden: {list(hidden)} gives over {n:,} network weights "
+                             f"(at most {limits.MAX_NETWORK_PARAMS:,})")
+    g = cfg.map_dqn
+    conv = g.conv_layers * (g.conv_kernels + 1) * g.conv_kernels * g.conv_kernel_size ** 2
+    if conv > limits.MAX_NETWORK_PARAMS:
+        raise ValueError(f"map_dqn.conv_kernels: {g.conv_layers} layers of {g.conv_kernels} kernels of "
+                         f"{g.conv_kernel_size} x {g.conv_kernel_size} give over {conv:,} weights "
+                         f"(at most {limits.MAX_NETWORK_PARAMS:,})")
 
 
 _SECTIONS = {"dqn": DQNConfig, "map_dqn": MapDQNConfig, "model": ModelAidedConfig}
@@ -212,15 +252,19 @@ def load_settings(path) -> TrainConfig:
     import tomllib
     from pathlib import Path
 
+    from ._io import read_text
+
     if path is None:
         return TrainConfig()
-    try:
-        data = tomllib.loads(Path(path).read_text())
-    except FileNotFoundError:
-        raise SkyharvestError(f"config {path}: not found") from None
-    except IsADirectoryError:
-        raise SkyharvestError(f"config {path}: is a directory, not a TOML file") from None
-    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+    if not Path(path).exists():
+        raise SkyharvestError(f"config {path}: not found")
+    if Path(path).is_dir():
+        raise SkyharvestError(f"config {path}: is a directory, not a TOML file")
+    try:  # a FIFO, device or oversized file is refused without blocking; deep nesting before tomllib recurses
+        data = tomllib.loads(read_text(path, "settings file", nested=True))
+    except SkyharvestError as exc:
+        raise SkyharvestError(f"config {' '.join(str(exc).split())}") from None
+    except (tomllib.TOMLDecodeError, RecursionError) as exc:
         raise SkyharvestError(f"config {path}: not readable TOML ({' '.join(str(exc).split())})") from None
     return parse_settings(data, where=f"config {path}")
 

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .._io import atomic_write
+from .._io import atomic_write, check_regular_file
 from ..errors import SkyharvestError
 
 CHECKPOINT = "checkpoint.pt"
@@ -43,10 +43,13 @@ def save_checkpoint(path: Path, runner, ctx, result, e: int, total: int) -> None
 
 def read_checkpoint(path) -> dict:
     """The checkpoint's state, numpy arrays restored; one ``SkyharvestError`` line for anything else."""
+    from .checkpoint_check import check_data
+
+    if not Path(path).exists():
+        raise SkyharvestError(f"{path}: no checkpoint")
+    check_regular_file(path, "checkpoint")  # a FIFO would block torch.load for ever
     try:
         raw = torch.load(path, map_location="cpu", weights_only=True)
-    except FileNotFoundError:
-        raise SkyharvestError(f"{path}: no checkpoint") from None
     except Exception as exc:  # noqa: BLE001 - torn, foreign or old: refuse, keep the file for inspection
         old = _pickled_version(path)
         why = (f"version {old}, from an older skyharvest that pickled objects" if old is not None
@@ -58,21 +61,21 @@ def read_checkpoint(path) -> dict:
     if raw.get("version") != CHECKPOINT_VERSION:
         raise SkyharvestError(f"{path}: checkpoint version {str(raw.get('version'))[:20]} "
                               f"(this skyharvest reads version {CHECKPOINT_VERSION}); use another `out`")
+    check_data(raw, path)
     return from_data(raw)
 
 
 def load_checkpoint(path, runner, ctx, result, method, seed, total, cfg):
+    from .checkpoint_check import check_state
+
     state = read_checkpoint(path)
     want = {"method": method, "seed": seed, "scenario": scenario_key(ctx.scenario), "config": cfg.to_dict()}
     for k, v in want.items():
         if json.dumps(state.get(k), sort_keys=True, default=str) != json.dumps(v, sort_keys=True, default=str):
             raise SkyharvestError(f"{path}: checkpoint was made with another {k}; use another `out`")
-    done = state.get("done")
-    if isinstance(done, bool) or not isinstance(done, int) or done < 0:
-        raise SkyharvestError(f"{path}: corrupt checkpoint (done = {str(done)[:20]})")
-    if done > total:
-        raise SkyharvestError(f"{path}: checkpoint already has {done} real episodes (> {total})")
-    try:
+    check_state(state, path, runner, ctx, total)  # the whole state, before any of it is restored
+    done = state["done"]
+    try:  # checked above; a failure here is a bug, still reported in one line
         runner.load_state_dict(state["runner"])
         ctx.real_env.np_random.bit_generator.state = state["env_rng"]
         torch.set_rng_state(state["torch_rng"])
@@ -80,7 +83,7 @@ def load_checkpoint(path, runner, ctx, result, method, seed, total, cfg):
         result.localization_error_m = state["localization_error_m"]
         result.estimated_positions = state["estimated_positions"]
         elapsed = float(state["elapsed"])
-    except (KeyError, TypeError, ValueError, IndexError, AttributeError, RuntimeError) as exc:
+    except (KeyError, TypeError, ValueError, IndexError, AttributeError, RuntimeError, OverflowError) as exc:
         raise SkyharvestError(f"{path}: corrupt checkpoint ({type(exc).__name__}: "
                               f"{' '.join(str(exc).split())[:120]})") from None
     return done, elapsed

@@ -9,6 +9,7 @@ one does. Only real episodes count as samples.
 
 from __future__ import annotations
 
+import operator
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -19,6 +20,7 @@ from .._io import atomic_write_json
 from ..errors import SkyharvestError
 from .checkpoint import CHECKPOINT, load_checkpoint, save_checkpoint
 from ..settings import TrainConfig
+from ..limits import MAX_ITERATIONS
 from .evaluate import evaluate_actions, real_episodes_to
 from . import registry
 from .baselines import StandardDQN  # noqa: F401 (re-exported)
@@ -77,8 +79,13 @@ def train(scenario, method: str, seed: int, real_episodes: int, cfg: TrainConfig
     except ValueError as exc:
         raise SkyharvestError(f"training settings: {exc}") from None
     spec = registry.spec(method)  # refuses an unknown method
-    if real_episodes < 1:
-        raise SkyharvestError(f"`real_episodes` must be >= 1 (got {real_episodes})")
+    if not isinstance(real_episodes, bool):
+        try:
+            real_episodes = operator.index(real_episodes)  # an int or a numpy integer; never a float
+        except TypeError:
+            pass
+    if isinstance(real_episodes, bool) or not isinstance(real_episodes, int) or not 1 <= real_episodes <= MAX_ITERATIONS:
+        raise SkyharvestError(f"`real_episodes` must be a whole number 1..{MAX_ITERATIONS:,} (got {real_episodes!r:.40})")
     prior = _prior_log(measurements, scenario, spec)
     out = Path(out) if out is not None else None
     ckpt_path = out / CHECKPOINT if out else None
@@ -87,6 +94,7 @@ def train(scenario, method: str, seed: int, real_episodes: int, cfg: TrainConfig
     torch.set_num_threads(cfg.torch_threads)
     t_start = time.perf_counter()
     ctx = RunContext(scenario, seed, cfg, prior=prior)
+    torch.set_num_threads(cfg.torch_threads)  # again: a first numba parallel kernel may reset torch's pool
     runner: Method = spec.build(ctx)
     result = RunResult(method, seed, ctx.optimum, scenario=scenario.source, config=cfg.to_dict())
     if prior is not None:
@@ -94,7 +102,7 @@ def train(scenario, method: str, seed: int, real_episodes: int, cfg: TrainConfig
     done, elapsed0 = 0, 0.0
     if resume and ckpt_path is not None and ckpt_path.exists():
         done, elapsed0 = load_checkpoint(ckpt_path, runner, ctx, result, method, seed, real_episodes, cfg)
-    tracker = RunTracker(out, method, seed, tensorboard, first_episode=done + 1)
+    tracker = RunTracker(out, method, seed, tensorboard, first_episode=done + 1, curve=result.curve)
     bar = _progress(real_episodes, done, method, seed) if progress else None
     for e in range(done + 1, real_episodes + 1):
         runner.real_episode(e)
@@ -141,6 +149,7 @@ def _prior_log(measurements, scenario, spec: registry.MethodSpec):
     if isinstance(measurements, MeasurementLog):
         log = MeasurementLog.for_scenario(scenario)
         log.extend(measurements)  # refuses a log of another scenario
+        log.check_fits(scenario, "`measurements`")  # and rows this scenario cannot have produced
     else:
         from ..learn.campaign import read_campaign
 

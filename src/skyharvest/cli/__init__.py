@@ -89,6 +89,10 @@ def main(argv: list[str] | None = None) -> int:
     except OSError as exc:
         print(f"skyharvest: error: {exc.filename or ''}: {exc.strerror or exc}", file=sys.stderr)
         return EXIT_USAGE
+    except MemoryError:  # a last resort: sizes a file can set are bounded (limits.py) before any allocation
+        print("skyharvest: error: out of memory (an input larger than this machine can hold; see the limits "
+              "in docs/model.md)", file=sys.stderr)
+        return EXIT_USAGE
     except KeyboardInterrupt:
         print("skyharvest: interrupted", file=sys.stderr)
         return 130

@@ -65,6 +65,7 @@ def _run_localize(args) -> int:
     earlier = None
     if args.log is not None:
         earlier = MeasurementLog.load(args.log, n_nodes=len(scenario.nodes_xy), fingerprint=scenario_fingerprint(scenario))
+        earlier.check_fits(scenario, f"--log {args.log}")
     if given:
         earlier = read_campaign(args.measurements, scenario, option="--measurements")
     result = run_pipeline(scenario, flights, seed, log=earlier)

@@ -53,10 +53,12 @@ def _run_train(args) -> int:
     result = train(scenario, args.method, args.seed, args.real_episodes, cfg, out=args.out, resume=args.resume,
                    progress=not args.quiet, tensorboard=args.tensorboard, measurements=args.measurements)
     if args.plot or args.out:
+        from ..experiments.records import figure_inputs
         from ..experiments.report import figure_trajectory
         from ..plotting import save_figure
 
-        run = {**result.to_json(), "scenario_arg": args.scenario}
+        run = {**result.to_json(), "scenario_arg": args.scenario,
+               "figure": figure_inputs(scenario, result.curve[-1]["actions"])}
         if args.out:
             save_figure(figure_trajectory(run), Path(args.out) / "final.png", overwrite=True)
         if args.plot:
@@ -135,6 +137,8 @@ def _add_report(sub) -> None:
                        "real episodes to 95 % and final scores per method.")
     p.add_argument("dir", metavar="DIR", help="sweep directory")
     p.add_argument("--report-dir", metavar="OUT", help="where to write (default DIR/report)")
+    p.add_argument("--rebuild-figures", action="store_true", help="draw Fig. 2 of runs summarised by an older "
+                   "version by loading the scenario file they name (only for a sweep folder you trust)")
     _add_no_cache(p)
     p.set_defaults(run=_run_report)
 
@@ -142,9 +146,12 @@ def _add_report(sub) -> None:
 def _run_report(args) -> int:
     from ..experiments.report import make_report
 
-    written = make_report(args.dir, args.report_dir)
+    notes: list[str] = []
+    written = make_report(args.dir, args.report_dir, notes=notes, rebuild_figures=args.rebuild_figures)
     for name, path in written.items():
         print(f"{name}: {path}")
+    for note in notes:
+        print(f"note: {note.replace('(rebuild_figures ', '(--rebuild-figures ')}")
     return 0
 
 

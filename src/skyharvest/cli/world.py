@@ -124,6 +124,11 @@ def _run_city(args) -> int:
         if rep.projection:
             lon, lat = rep.origin_lonlat
             print(f"frame: {rep.projection}, origin (south-west corner) at lon {lon:.7f}, lat {lat:.7f}")
+        if rep.source_crs:
+            print(f"input crs: {rep.source_crs} (the file's crs member), transformed to lon/lat first")
+        if rep.repaired:
+            print(f"repaired {rep.repaired} footprints with invalid rings (first {rep.repair_note[0]}: "
+                  f"{rep.repair_note[1]})")
         return 0
     given = [o for o in _GEOJSON_OPTIONS if getattr(args, o) is not None]
     if given:

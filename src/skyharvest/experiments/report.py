@@ -2,18 +2,29 @@
 
 Everything is read from ``runs/*.json`` (one file per finished run), so a report can be made while a
 sweep is still running, and the same files load straight into pandas (``load_runs``, ``curves_frame``).
-Outputs go to ``DIR/report/`` (or ``--report-dir``), each written atomically.
+Every file is checked first (``records``): one that is not a valid run summary or error record stops the
+report with one line naming the file and the field (a summary of the sweep is redone by running the sweep
+again). Outputs go to ``DIR/report/`` (or ``report_dir``), each written atomically under a safe name made
+from the scenario's file name; the default report folder must lie inside the sweep folder.
+
+Fig. 2 is drawn from the inputs the run summary stores (``figure``: city, nodes, flown positions), so the
+report never loads the scenario a summary names. A summary written before those inputs were stored still
+reports (tables, Fig. 1, localization); its Fig. 2 is rebuilt only for a builtin scenario, otherwise it is
+skipped with a note (in ``summary.md`` and in ``notes``), unless ``rebuild_figures`` asks to load the
+scenario file the summary names (a folder you trust).
 """
 
 from __future__ import annotations
 
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 
-from .._io import atomic_write_text, read_json_object
+from .._io import atomic_write_text
 from ..agents import registry
 from ..errors import SkyharvestError
+from .records import figure_inputs, load_error_record, load_run_summary, scenario_tag
 
 
 def _order(methods) -> list[str]:
@@ -23,21 +34,15 @@ def _order(methods) -> list[str]:
 
 
 def load_runs(sweep_dir: str | Path) -> list[dict]:
+    """Every run summary of ``runs/``, checked (``records.check_run_summary``)."""
     runs_dir = Path(sweep_dir) / "runs"
     if not runs_dir.is_dir():
         raise SkyharvestError(f"{sweep_dir}: not a sweep directory (no runs/ folder)")
-    out = []
-    for p in sorted(runs_dir.glob("*.json")):
-        if p.name.endswith(".error.json"):
-            continue
-        d = read_json_object(p, "run summary")
-        if d.get("status") == "ok":
-            out.append(d)
-    return out
+    return [load_run_summary(p) for p in sorted(runs_dir.glob("*.json")) if not p.name.endswith(".error.json")]
 
 
 def load_errors(sweep_dir: str | Path) -> list[dict]:
-    return [read_json_object(p, "error record") for p in sorted((Path(sweep_dir) / "runs").glob("*.error.json"))]
+    return [load_error_record(p) for p in sorted((Path(sweep_dir) / "runs").glob("*.error.json"))]
 
 
 def curves_frame(runs: list[dict]):
@@ -179,51 +184,110 @@ def figure_localization(curves, scenario: str):
 
 
 def figure_trajectory(run: dict):
-    """Fig. 2: the final trajectory of a run, with estimated vs true nodes."""
-    from ..planner import trajectory_of
+    """Fig. 2: the final flight of a run with estimated vs true nodes, from the run's ``figure`` inputs."""
+    from ..city import City
     from ..plotting import world_figure
-    from ..scenario import load_scenario
 
-    world = load_scenario(run["scenario_arg"]).world()
-    actions = run["curve"][-1]["actions"]
-    traj = trajectory_of(world, actions)
+    f = run["figure"]
+    world = SimpleNamespace(city=City("city", tuple(f["city_size"]), np.array(f["city_boxes"], float)),
+                            nodes_xy=np.array(f["nodes_xy"], float), known=np.array(f["known"], bool),
+                            name=run.get("scenario_arg", "world"))
     est = np.array(run["estimated_positions"]) if run.get("estimated_positions") else None
     c = run["curve"][-1]
     title = (f"{registry.label(run['method'])}, seed {run['seed']}: after "
              f"{c['real_episodes']} real episodes, score {c['score']:.3f}")
-    return world_figure(world, traj, estimates=est, title=title)
+    return world_figure(world, np.array(f["trajectory"], float), estimates=est, title=title)
 
 
-def make_report(sweep_dir: str | Path, report_dir: str | Path | None = None) -> dict:
-    """Write every figure and table; returns the paths written."""
+def _with_figure(run: dict, path_hint: str, rebuild: bool = False) -> dict | str:
+    """``run`` with its figure inputs, or why not. An older summary without them gets them for a builtin
+    scenario (a bounded rebuild of a packaged file), or with ``rebuild`` from the file it names."""
+    if run.get("figure") is not None:
+        return run
+    from ..scenario import BUILTIN_SCENARIOS, load_scenario, resolve_scenario_path
+
+    name = run["scenario_arg"]
+    if name not in BUILTIN_SCENARIOS or resolve_scenario_path(name) is not None:
+        if not rebuild:
+            return "its scenario is not builtin (rebuild_figures loads it)"
+        try:
+            scenario = load_scenario(name)
+        except SkyharvestError as exc:
+            return f"its scenario could not be loaded ({exc})"
+    else:
+        scenario = load_scenario(name)
+    if run.get("estimated_positions") and len(run["estimated_positions"]) != len(scenario.nodes_xy):
+        raise SkyharvestError(f"{path_hint}: estimated_positions: must hold one position per node of {name}")
+    try:
+        return {**run, "figure": figure_inputs(scenario, run["curve"][-1]["actions"])}
+    except SkyharvestError:
+        raise SkyharvestError(f"{path_hint}: curve[-1].actions: the flight leaves the lattice of {name}") from None
+
+
+def _report_folder(sweep_dir: Path, report_dir) -> Path:
+    if report_dir is not None:
+        return Path(report_dir)  # the caller's choice
+    out = sweep_dir / "report"
+    if out.is_symlink() or (out.exists() and not out.is_dir()):
+        raise SkyharvestError(f"{out}: not a folder of the sweep (a report writes only inside it)")
+    return out
+
+
+def make_report(sweep_dir: str | Path, report_dir: str | Path | None = None, notes: list | None = None,
+                rebuild_figures: bool = False) -> dict:
+    """Write every figure and table; returns the paths written. Figures that cannot be drawn are skipped
+    with a line appended to ``notes`` (if given) and to ``summary.md``. ``rebuild_figures``: draw Fig. 2
+    of older summaries by loading the scenario file they name (only for a folder you trust: the file may
+    be anything, and slow)."""
     from ..plotting import save_figure
 
+    sweep_dir = Path(sweep_dir)
     runs = load_runs(sweep_dir)
     if not runs:
         raise SkyharvestError(f"{sweep_dir}: no finished runs to report on")
-    out = Path(report_dir) if report_dir else Path(sweep_dir) / "report"
+    errors = load_errors(sweep_dir)
+    tags: dict[str, str] = {}
+    for r in runs:
+        tag = scenario_tag(r["scenario_arg"])
+        if tags.setdefault(tag, r["scenario_arg"]) != r["scenario_arg"]:
+            raise SkyharvestError(f"{sweep_dir}/runs/{r['run_id']}.json: scenario_arg: {r['scenario_arg']!r} and "
+                                  f"{tags[tag]!r} share the name {tag!r}; report them from separate sweeps")
+    out = _report_folder(sweep_dir, report_dir)
     out.mkdir(parents=True, exist_ok=True)
     curves, summary = curves_frame(runs), summary_frame(runs)
-    written = {}
+    written, skipped = {}, []
+    figures = []
+    for scenario in sorted(set(curves["scenario"])):
+        model_runs = [r for r in runs if r["scenario_arg"] == scenario and r.get("estimated_positions")]
+        if model_runs:
+            pick = next((r for r in model_runs if r["method"] == "model-aided"), model_runs[0])
+            first = sorted((r for r in model_runs if r["method"] == pick["method"]), key=lambda r: r["seed"])[0]
+            run = _with_figure(first, f"{sweep_dir}/runs/{first['run_id']}.json", rebuild_figures)
+            if isinstance(run, str):
+                skipped.append(f"Fig. 2 of {scenario_tag(scenario)} not drawn: runs/{first['run_id']}.json "
+                               f"has no figure inputs (written by an older version) and {run}")
+                run = None
+            figures.append((scenario, run))
+        else:
+            figures.append((scenario, None))
     atomic_write_text(out / "curves.csv", curves.to_csv(index=False), overwrite=True)
     atomic_write_text(out / "summary.csv", summary.to_csv(index=False), overwrite=True)
     table = markdown_table(summary)
-    errors = load_errors(sweep_dir)
     if errors:
         table += f"\n{len(errors)} failed run(s): " + ", ".join(e["run_id"] for e in errors) + "\n"
+    if skipped:
+        table += "\n" + "".join(f"Note: {n}.\n" for n in skipped)
     atomic_write_text(out / "summary.md", table, overwrite=True)
     written.update(curves=out / "curves.csv", summary_csv=out / "summary.csv", summary_md=out / "summary.md")
-    for scenario in sorted(set(curves["scenario"])):
-        tag = Path(scenario).stem if scenario.endswith(".toml") else scenario
+    for scenario, run in figures:
+        tag = scenario_tag(scenario)
         written[f"fig1_{tag}"] = save_figure(figure_curves(curves, scenario), out / f"fig1_{tag}.png",
                                              overwrite=True)
         if curves[curves["scenario"] == scenario]["localization_error_median_m"].notna().any():
             written[f"localization_{tag}"] = save_figure(figure_localization(curves, scenario),
                                                          out / f"localization_{tag}.png", overwrite=True)
-        model_runs = [r for r in runs if r["scenario_arg"] == scenario and r.get("estimated_positions")]
-        if model_runs:
-            pick = next((r for r in model_runs if r["method"] == "model-aided"), model_runs[0])
-            same = sorted((r for r in model_runs if r["method"] == pick["method"]), key=lambda r: r["seed"])
-            written[f"fig2_{tag}"] = save_figure(figure_trajectory(same[0]), out / f"fig2_{tag}.png",
-                                                 overwrite=True)
+        if run is not None:
+            written[f"fig2_{tag}"] = save_figure(figure_trajectory(run), out / f"fig2_{tag}.png", overwrite=True)
+    if notes is not None:
+        notes.extend(skipped)
     return written

@@ -6,6 +6,7 @@ them. ``run_one`` is a plain top-level function, so a process pool can pickle it
 
 from __future__ import annotations
 
+import json
 import os
 import time
 import traceback
@@ -13,6 +14,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .._io import atomic_write_json
+from ..errors import SkyharvestError
+from .records import check_run_summary, figure_inputs, run_id_of
 
 
 @dataclass(frozen=True)
@@ -24,8 +27,8 @@ class RunSpec:
 
     @property
     def run_id(self) -> str:
-        stem = Path(self.scenario).stem if self.scenario.endswith(".toml") else self.scenario
-        return f"{stem}__{self.method}__seed{self.seed}"
+        """A safe file name (``records.run_id_of``): a scenario given as any path yields a name inside the sweep."""
+        return run_id_of(self.scenario, self.method, self.seed)
 
 
 def run_one(spec: RunSpec, out_dir: str, config: dict, tensorboard: bool = False) -> dict:
@@ -47,17 +50,25 @@ def run_one(spec: RunSpec, out_dir: str, config: dict, tensorboard: bool = False
         scenario = load_scenario(spec.scenario)
         cfg = TrainConfig.from_dict(config)
         work = Path(out_dir) / "work" / spec.run_id
+        for d in (work.parent, work):
+            if d.is_symlink():
+                raise SkyharvestError(f"{d}: is a symbolic link (a run writes only inside its sweep folder)")
         result = train(scenario, spec.method, spec.seed, spec.real_episodes, cfg, out=work, resume=True,
                        tensorboard=tensorboard)
-        summary = {"status": "ok", "run_id": spec.run_id, "scenario_arg": spec.scenario, **result.to_json()}
+        summary = {"status": "ok", "run_id": spec.run_id, "scenario_arg": spec.scenario, **result.to_json(),
+                   "figure": figure_inputs(scenario, result.curve[-1]["actions"])}
+        summary = check_run_summary(json.loads(json.dumps(summary)), runs / f"{spec.run_id}.json")  # as read back
         atomic_write_json(runs / f"{spec.run_id}.json", summary, overwrite=True)
-        if err_path.exists():
+        if err_path.is_file() or err_path.is_symlink():
             err_path.unlink()
         return {"run_id": spec.run_id, "status": "ok", "seconds": time.perf_counter() - t0}
     except BaseException as exc:  # noqa: BLE001 - a failing run is recorded, never fatal to the sweep
         record = {"status": "error", "run_id": spec.run_id, "scenario_arg": spec.scenario, "method": spec.method,
                   "seed": spec.seed, "error": f"{type(exc).__name__}: {exc}", "traceback": traceback.format_exc()}
-        atomic_write_json(err_path, record, overwrite=True)
+        try:
+            atomic_write_json(err_path, record, overwrite=True)
+        except (OSError, SkyharvestError) as werr:  # e.g. a directory planted at the record's path
+            record["error"] += f" (and the error record could not be written: {werr})"
         if isinstance(exc, KeyboardInterrupt):
             raise
         return {"run_id": spec.run_id, "status": "error", "error": record["error"],

@@ -1,4 +1,4 @@
-"""Random scenario suites: N valid, diverse scenarios from one documented distribution (issue 8).
+"""Random scenario suites: N valid, diverse scenarios from one documented distribution.
 
 A method tuned on the paper scenario can fail on a city, anchor layout or channel it has never seen; the
 suite is what a generalization benchmark runs on. ``skyharvest scenarios --n N --seed S --out DIR``
@@ -52,6 +52,7 @@ import numpy as np
 from .._io import atomic_write, toml_value
 from ..city import HEIGHT, X_MAX, X_MIN, Y_MAX, Y_MIN, City, builtin_city, generate_city
 from ..errors import SkyharvestError
+from ..limits import MAX_SUITE_SCENARIOS
 from ..scenario import _inside_union, scenario_from_dict
 from ..world import Lattice
 
@@ -302,7 +303,9 @@ def write_suite(out: str | Path, n: int, seed: int, force: bool = False) -> list
     The manifest is written last: a suite directory with a ``suite.json`` is complete.
     """
     if isinstance(n, bool) or not isinstance(n, int) or n < 1:
-        raise SkyharvestError(f"--n: must be a whole number >= 1 (got {n!r})")
+        raise SkyharvestError(f"`n`: must be a whole number >= 1 (got {n!r})")
+    if n > MAX_SUITE_SCENARIOS:  # drawn in memory before anything is written
+        raise SkyharvestError(f"`n`: {n:,} scenarios is over the limit of {MAX_SUITE_SCENARIOS:,} per suite")
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise SkyharvestError(f"`seed`: must be a whole number >= 0 (got {seed!r})")
     out = Path(out)

@@ -3,9 +3,16 @@
 Layout of a sweep directory::
 
     manifest.json            the sweep's settings; a re-run must match them
-    runs/<run id>.json       one finished run: the train result plus {"status": "ok", "run_id", ...}
+    runs/<run id>.json       one finished run: the train result plus {"status": "ok", "run_id", ...} and
+                             the inputs of its Fig. 2 ("figure": city, nodes, flown positions)
     runs/<run id>.error.json one failed run: its error and traceback (redone on the next invocation)
     work/<run id>/           checkpoints of runs in flight (a killed run resumes from its last episode)
+
+A run id is ``<scenario tag>__<method>__seed<n>``, the tag a safe name made from the scenario's file name
+(``records.scenario_tag``), so every file of a run stays inside ``out`` whatever path names the scenario.
+Everything read back is checked (``records``): a summary of this sweep that fails its checks is kept as
+``<run id>.json.damaged`` and the run redone; anything else unexpected is refused in one line, never
+overwritten.
 
 Re-running the same command skips finished runs and redoes only missing or failed ones; a SIGKILL loses
 at most the episodes in flight since their last checkpoint.
@@ -18,16 +25,17 @@ Errors name the parameters (``real_episodes``, ``jobs``, ...), not command-line 
 from __future__ import annotations
 
 import json
+import os
 import time
 from pathlib import Path
 
 from .._io import atomic_write_json, read_json_object
 from ..errors import SkyharvestError
 from .backends import Backend, check_backend, make_backend
+from .records import MANIFEST_VERSION, check_manifest, check_run_summary, load_manifest
 from .run import RunSpec, run_one  # noqa: F401 - run_one re-exported: callers import both from here
 
 MANIFEST = "manifest.json"
-MANIFEST_VERSION = 1
 
 
 def parse_real_episodes(text, methods: list[str]) -> dict[str, int]:
@@ -84,31 +92,44 @@ def plan_runs(scenarios: list[str], methods: list[str], seeds: list[int], episod
 
 def write_or_check_manifest(out: Path, settings: dict) -> None:
     path = out / MANIFEST
-    if path.exists():
-        old = read_json_object(path, "manifest")
-        if not isinstance(old.get("settings"), dict):
-            raise SkyharvestError(f"{path}: not a sweep manifest (no settings); use another `out`")
-        if old.get("settings") != settings:
-            keys = sorted(k for k in set(old.get("settings", {})) | set(settings)
-                          if old.get("settings", {}).get(k) != settings.get(k))
+    if path.exists() or path.is_symlink():
+        old = load_manifest(path)["settings"]
+        if old != settings:
+            keys = sorted(k for k in set(old) | set(settings) if old.get(k) != settings.get(k))
             raise SkyharvestError(f"{out}: holds a sweep with other settings ({', '.join(keys)}); "
                                   "use another `out`")
         return
-    atomic_write_json(path, {"version": MANIFEST_VERSION, "settings": settings,
-                             "created": time.strftime("%Y-%m-%dT%H:%M:%S%z")})
+    manifest = {"version": MANIFEST_VERSION, "settings": settings, "created": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
+    atomic_write_json(path, check_manifest(manifest, path))  # never a manifest that would be refused on resume
 
 
 def pending(out: Path, runs: list[RunSpec]) -> list[RunSpec]:
-    """Runs without a finished summary; a summary that is not one of ours is refused, never overwritten."""
+    """Runs without a finished summary. A summary that is not one of ours (unreadable, another status or
+    run) is refused, never overwritten; one of ours that fails its checks (``records.check_run_summary``, or
+    another number of episodes) is not a finished run: it is kept as ``<id>.json.damaged`` and redone."""
     todo = []
     for r in runs:
         path = out / "runs" / f"{r.run_id}.json"
-        if not path.exists():
+        if not (path.exists() or path.is_symlink()):
             todo.append(r)
             continue
         d = read_json_object(path, "run summary")
         if d.get("status") != "ok" or d.get("run_id") != r.run_id:
             raise SkyharvestError(f"{path}: not a finished run of this sweep; remove it to redo the run")
+        try:
+            check_run_summary(d, path)
+            for key, want in (("scenario_arg", r.scenario), ("method", r.method), ("seed", r.seed)):
+                if d[key] != want:
+                    raise SkyharvestError(f"{path}: {key}: not this run's ({want!r})")
+            if len(d["curve"]) != r.real_episodes:
+                raise SkyharvestError(f"{path}: curve: {len(d['curve'])} episodes, the run has {r.real_episodes}")
+        except SkyharvestError:
+            try:
+                os.replace(path, path.with_name(path.name + ".damaged"))
+            except OSError as exc:
+                raise SkyharvestError(f"{path}: a damaged run summary that cannot be moved aside "
+                                      f"({exc.strerror or type(exc).__name__})") from None
+            todo.append(r)
     return todo
 
 
@@ -168,6 +189,8 @@ def prepare_sweep(scenarios: list[str], methods: list[str], seeds: int | list[in
     seeds = list(range(seeds)) if isinstance(seeds, int) else list(seeds)
     if not seeds:
         raise SkyharvestError("`seeds` must be >= 1")
+    if any(isinstance(s, bool) or not isinstance(s, int) or s < 0 for s in seeds):
+        raise SkyharvestError(f"`seeds`: must be whole numbers >= 0 (got {seeds!r:.60})")
     for s in scenarios:
         load_scenario(s)  # validate every scenario before any run starts
     episodes = parse_real_episodes(real_episodes, methods)
@@ -176,10 +199,14 @@ def prepare_sweep(scenarios: list[str], methods: list[str], seeds: int | list[in
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise SkyharvestError(f"`out` {out}: is not a directory")
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "runs").mkdir(exist_ok=True)
     settings = {"scenarios": scenarios, "methods": methods, "seeds": seeds, "real_episodes": episodes,
                 "config": json.loads(json.dumps(cfg))}
+    check_manifest({"version": MANIFEST_VERSION, "settings": settings}, out / MANIFEST)  # before anything is written
+    out.mkdir(parents=True, exist_ok=True)
+    for d in (out / "runs", out / "work"):
+        if d.is_symlink():
+            raise SkyharvestError(f"{d}: is a symbolic link (a sweep writes only inside `out`)")
+    (out / "runs").mkdir(exist_ok=True)
     write_or_check_manifest(out, settings)
     todo = pending(out, runs)
     return todo, cfg, {"total": len(runs), "skipped": len(runs) - len(todo), "ok": 0, "error": 0}

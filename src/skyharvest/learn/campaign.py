@@ -1,10 +1,12 @@
 """Measurement campaigns as plain tables: CSV (or Parquet) in and out of a ``MeasurementLog``.
 
 A campaign file has one row per measurement, with the columns ``flight,x,y,node,gain_db`` and an optional
-``z`` (docs/model.md section 11): the flight id (whole number >= 0), the UAV position in metres in the
-scenario's frame (any point of the map, not only lattice points), the node's 0-based index in the
-scenario's ``[[nodes]]`` order, the measured gain in dB, and the UAV altitude, which must be the
-scenario's. The format is chosen by the extension: ``.csv``, or ``.parquet`` / ``.pq`` (needs pyarrow).
+``z`` (docs/model.md section 11): the flight id (whole number 0..limits.MAX_FLIGHT_ID, the bound every log
+obeys, so an export always imports), the UAV position in metres in the scenario's frame (any point of the
+map, not only lattice points), the node's 0-based index in the scenario's ``[[nodes]]`` order, the
+measured gain in dB (received minus sent power: -limits.MAX_ABS_DB .. limits.MAX_GAIN_DB = 0 dB, since a
+path-loss channel never gains power), and the UAV altitude, which must be the scenario's. The format is
+chosen by the extension: ``.csv``, or ``.parquet`` / ``.pq`` (needs pyarrow).
 
 Reading checks every cell and refuses the file at its first bad cell, in file order, with one line naming
 the row (and, for CSV, the line) and the column. Writing is atomic and exact: floats are written in
@@ -14,20 +16,23 @@ their shortest round-trip form, so export -> import gives back the same arrays, 
 from __future__ import annotations
 
 import csv
+import io
 import math
 from pathlib import Path
 
 import numpy as np
 
-from .._io import atomic_write
-from ..errors import LearningError
+from .. import limits
+from .._io import atomic_write, check_regular_file, read_regular_bytes
+from ..errors import LearningError, SkyharvestError
 from .log import MeasurementLog
 
 COLUMNS = ("flight", "x", "y", "node", "gain_db")
 OPTIONAL = ("z",)
 FORMATS = {".csv": "csv", ".parquet": "parquet", ".pq": "parquet"}
 Z_TOL = 1e-6  # metres: a campaign's z must equal the scenario altitude to this tolerance
-_MAX_ID = 2**53  # flight ids and node indices stay exact in a float64 column
+_MAX_PARQUET_ROWS = limits.MAX_TEXT_FILE_BYTES // 10  # as many rows as the largest CSV campaign can hold
+_MAX_PARQUET_BYTES = 16 * limits.MAX_TEXT_FILE_BYTES  # decompressed: a small file may unpack to far more
 
 
 def campaign_format(path: str | Path, option: str = "`measurements`") -> str:
@@ -52,9 +57,24 @@ class _Table:
         return f"row {i + 1}" if self.lines is None else f"row {i + 1} (line {self.lines[i]})"
 
 
-def _read_csv(path: Path, where: str) -> _Table:
+def _regular(path: Path, where: str, option: str, binary: bool) -> bytes | None:
+    """The bytes of a CSV (None for Parquet, which pyarrow opens), after refusing a missing path, a FIFO,
+    device or directory (they would block or fail deep in a reader) and a file over the text limit."""
+    if not path.exists():
+        raise LearningError(f"{where}: not found")
     try:
-        with open(path, newline="", encoding="utf-8-sig") as fh:  # utf-8-sig: spreadsheets add a BOM
+        if binary:
+            check_regular_file(path, "measurement campaign", max_bytes=limits.MAX_TEXT_FILE_BYTES)
+            return None
+        return read_regular_bytes(path, "measurement campaign")
+    except SkyharvestError as exc:
+        raise LearningError(f"{option} {exc}") from None
+
+
+def _read_csv(path: Path, where: str, option: str) -> _Table:
+    raw = _regular(path, where, option, binary=False)
+    try:
+        with io.StringIO(raw.decode("utf-8-sig"), newline="") as fh:  # utf-8-sig: spreadsheets add a BOM
             reader = csv.reader(fh)
             header = next(reader, None)
             if header is None:
@@ -69,27 +89,32 @@ def _read_csv(path: Path, where: str) -> _Table:
                                         f"{len(header)}")
                 rows.append(row)
                 lines.append(reader.line_num)
-    except FileNotFoundError:
-        raise LearningError(f"{where}: not found") from None
     except UnicodeDecodeError:
         raise LearningError(f"{where}: not a UTF-8 text file") from None
     except csv.Error as exc:
-        raise LearningError(f"{where}: not readable CSV ({' '.join(str(exc).split())})") from None
-    except OSError as exc:
-        raise LearningError(f"{where}: cannot read ({exc.strerror or exc})") from None
+        raise LearningError(f"{where}: not readable CSV ({' '.join(str(exc).split())[:120]})") from None
     _check_header(header, where)
     cells = {name: [r[j] for r in rows] for j, name in enumerate(header)}
     return _Table(header, cells, lines)
 
 
-def _read_parquet(path: Path, where: str) -> _Table:
+def _read_parquet(path: Path, where: str, option: str) -> _Table:
     try:
         import pyarrow.parquet as pq
     except ImportError:
         raise LearningError(f"{where}: Parquet needs pyarrow (pip install 'skyharvest[parquet]'), or use a "
                             ".csv file") from None
+    _regular(path, where, option, binary=True)
     try:
+        meta = pq.ParquetFile(path).metadata  # the footer only: refuse a huge table before reading it
+        if meta.num_rows > _MAX_PARQUET_ROWS:
+            raise LearningError(f"{where}: {meta.num_rows} rows, over the limit of {_MAX_PARQUET_ROWS}")
+        unpacked = sum(meta.row_group(i).total_byte_size for i in range(meta.num_row_groups))
+        if unpacked > _MAX_PARQUET_BYTES:
+            raise LearningError(f"{where}: {unpacked} bytes once decompressed, over the limit of {_MAX_PARQUET_BYTES}")
         table = pq.read_table(path)
+    except LearningError:
+        raise
     except FileNotFoundError:
         raise LearningError(f"{where}: not found") from None
     except Exception as exc:  # pyarrow raises its own error types for a foreign or torn file
@@ -144,7 +169,7 @@ def read_campaign(path: str | Path, scenario, option: str = "`measurements`") ->
     path = Path(path)
     where = f"{option} {path}"
     fmt = campaign_format(path, option)
-    table = _read_csv(path, where) if fmt == "csv" else _read_parquet(path, where)
+    table = _read_csv(path, where, option) if fmt == "csv" else _read_parquet(path, where, option)
     n = len(table)
     if n == 0:
         raise LearningError(f"{where}: no measurements (the file has a header but no rows)")
@@ -152,14 +177,18 @@ def read_campaign(path: str | Path, scenario, option: str = "`measurements`") ->
     K = len(scenario.nodes_xy)
     lx, ly = scenario.city.size
     h = float(scenario.uav.altitude)
-    whole = lambda v: np.isfinite(v) & (v == np.round(v)) & (np.abs(v) < _MAX_ID)  # noqa: E731
+    whole = lambda v: np.isfinite(v) & (v == np.round(v))  # noqa: E731
+    g = values["gain_db"]
     tests = {  # column -> (bad mask, what the cell must be)
-        "flight": (~(whole(values["flight"]) & (values["flight"] >= 0)), "must be a whole number >= 0"),
+        "flight": (~(whole(values["flight"]) & (values["flight"] >= 0) & (values["flight"] <= limits.MAX_FLIGHT_ID)),
+                   f"must be a whole number >= 0 and <= {limits.MAX_FLIGHT_ID}"),
         "x": (~((values["x"] >= 0) & (values["x"] <= lx)), f"must be a number in the map [0, {lx:g}] m"),
         "y": (~((values["y"] >= 0) & (values["y"] <= ly)), f"must be a number in the map [0, {ly:g}] m"),
         "node": (~(whole(values["node"]) & (values["node"] >= 0) & (values["node"] < K)),
                  f"must be a node index 0..{K - 1} (the scenario's [[nodes]] order)"),
-        "gain_db": (~np.isfinite(values["gain_db"]), "must be a finite number (dB)"),
+        "gain_db": (~(np.isfinite(g) & (g >= -limits.MAX_ABS_DB) & (g <= limits.MAX_GAIN_DB)),
+                    f"must be a finite number (dB) in [{-limits.MAX_ABS_DB:g}, {limits.MAX_GAIN_DB:g}] (received "
+                    f"minus sent power; above {limits.MAX_GAIN_DB:g} dB is not a path-loss channel)"),
     }
     if "z" in values:
         tests["z"] = (~(np.abs(values["z"] - h) <= Z_TOL), f"must equal the scenario's UAV altitude {h:g} m")
@@ -177,6 +206,7 @@ def read_campaign(path: str | Path, scenario, option: str = "`measurements`") ->
     log = MeasurementLog.for_scenario(scenario)
     log.add(np.column_stack([values["x"], values["y"]]), values["node"].astype(np.int64), values["gain_db"],
             values["flight"].astype(np.int64))
+    log.check_fits(scenario, where)
     return log
 
 
@@ -192,7 +222,7 @@ def write_campaign(log: MeasurementLog, path: str | Path, altitude: float | None
         # repr(float) is the shortest text that parses back to the same float: the round trip is exact.
         body = "".join(f"{f},{x!r},{y!r},{k},{g!r}{tail}\n" for f, (x, y), k, g in
                        zip(flight.tolist(), uav_xy.tolist(), node.tolist(), gain_db.tolist()))
-        return atomic_write(path, lambda p: p.write_text(head + "\n" + body), overwrite=overwrite)
+        return _write(path, lambda p: p.write_text(head + "\n" + body), overwrite, option)
     try:
         import pyarrow as pa
         import pyarrow.parquet as pq
@@ -205,7 +235,16 @@ def write_campaign(log: MeasurementLog, path: str | Path, altitude: float | None
     if altitude is not None:
         cols["z"] = pa.array(np.full(len(node), float(altitude)), pa.float64())
     table = pa.table(cols)
-    return atomic_write(path, lambda p: pq.write_table(table, p), overwrite=overwrite)
+    return _write(path, lambda p: pq.write_table(table, p), overwrite, option)
+
+
+def _write(path, write, overwrite: bool, option: str) -> Path:
+    try:
+        return atomic_write(path, write, overwrite=overwrite)
+    except SkyharvestError:
+        raise
+    except OSError as exc:  # name the destination, never the temporary file beside it
+        raise LearningError(f"{option} {path}: cannot write ({exc.strerror or type(exc).__name__})") from None
 
 
 def check_output(path: str | Path | None, force: bool, option: str = "`export_measurements`") -> None:

@@ -59,6 +59,52 @@ def learning_model():
     return model_from_fields("learning", tuple((k, hint, d) for k, (_, d, hint) in learning_fields().items()))
 
 
+def learning_ranges() -> dict[str, tuple]:
+    """Setting -> (low, high): the resource limits (limits.py) the ``[learning]`` table is held to."""
+    from .. import limits as L
+
+    it, rep, metres = (0, L.MAX_ITERATIONS), (0, L.MAX_REPEATS), (0, L.MAX_CITY_EXTENT_M)
+    step, db = (L.MIN_LENGTH_M, L.MAX_CITY_EXTENT_M), (-L.MAX_ABS_DB, L.MAX_ABS_DB)
+    return {
+        # channel network
+        "hidden": (1, L.MAX_HIDDEN), "max_iter": it, "warm_iter": it, "history": rep, "inits": rep,
+        "collocation": (0, L.MAX_BATCH), "threads": (1, L.MAX_THREADS),
+        # localization and its swarm
+        "grid_step": step, "zoom": step, "table_step": step, "posterior_step": step, "posterior_fine_step": step,
+        "n_starts": rep, "start_separation": metres, "seed_spread": metres, "posterior_fine_half": metres,
+        "model_error_radius_m": metres, "posterior_cells": (0, L.MAX_PARTICLES), "chunk": (1, L.MAX_BATCH),
+        "n_particles": (1, L.MAX_PARTICLES), "iterations": it, "patience": it,
+        # joint learning, link classes, channel prior
+        "joint_rounds": rep, "class_em_rounds": rep, "confident_m": metres, "joint_tol_m": metres,
+        "class_radius_m": metres, **{k: db for k in ("los_gain_100m_db", "los_gain_100m_sd", "los_slope_db",
+                                                     "los_slope_sd", "nlos_gain_100m_db", "nlos_gain_100m_sd",
+                                                     "nlos_slope_db", "nlos_slope_sd", "floor_level_db",
+                                                     "floor_slope_db")},
+    }
+
+
+def _check_learning_limits(clean: dict) -> None:
+    """Refuse sizes beyond the resource limits before any network, scan grid or swarm is built."""
+    from .. import limits
+    from .._strict import check_ranges, dense_params
+
+    check_ranges(clean, learning_ranges(), "learning", lengths={"hidden": limits.MAX_LAYERS,
+                                                                "activations": limits.MAX_LAYERS,
+                                                                "zoom": limits.MAX_LAYERS})
+    hidden = clean.get("hidden", ChannelNetConfig().hidden)
+    n = dense_params([3, *hidden, 1])
+    if n > limits.MAX_NETWORK_PARAMS:
+        raise ValueError(f"learning.hidden: {list(hidden)} gives {n:,} network weights "
+                         f"(at most {limits.MAX_NETWORK_PARAMS:,})")
+    d = LocalizeConfig()
+    half = clean.get("posterior_fine_half", d.posterior_fine_half)
+    fine = clean.get("posterior_fine_step", d.posterior_fine_step)
+    cells = (2 * int(half / fine) + 1) ** 2
+    if cells > limits.MAX_CELLS:
+        raise ValueError(f"learning.posterior_fine_half: {half:g} m at a {fine:g} m step gives {cells:,} posterior "
+                         f"cells around each estimate (at most {limits.MAX_CELLS:,})")
+
+
 def learning_config_from_dict(values: dict | None, seed: int = 0) -> LearningConfig:
     """A ``LearningConfig`` from a flat mapping of settings (empty: the defaults)."""
     from .._strict import validated
@@ -79,6 +125,10 @@ def learning_config_from_dict(values: dict | None, seed: int = 0) -> LearningCon
         prior = ChannelPrior(**parts["prior"])
     except (TypeError, ValueError) as exc:
         raise LearningError(f"learning: {exc}") from None
+    try:  # after the sections' own checks (which explain a wrong sign better than a limit does)
+        _check_learning_limits(clean)
+    except ValueError as exc:
+        raise LearningError(str(exc)) from None
     return LearningConfig(channel=channel, localize=localize, joint=joint, prior=prior)
 
 

@@ -344,6 +344,13 @@ class Localizer:
 
 def scan_grid(scenario, config: LocalizeConfig, seed: int) -> np.ndarray:
     """The coarse scan's feasible points; its offset is drawn from the seed (the truth is not on it by construction)."""
+    from ..limits import MAX_CELLS
+
+    lx, ly = scenario.uav_city.size
+    points = (math.floor(lx / config.grid_step) + 1) * (math.floor(ly / config.grid_step) + 1)
+    if points > MAX_CELLS:  # refused before the grid is allocated
+        raise LearningError(f"learning.grid_step: {config.grid_step:g} m over the {lx:g} x {ly:g} m map gives "
+                            f"{points:,} scan points (at most {MAX_CELLS:,})")
     fmap = FeasibleMap(scenario.uav_city, scenario.node_height)
     rng_grid = np.random.default_rng(np.random.SeedSequence([int(seed), 0x5CA7]))
     grid = fmap.grid(config.grid_step, offset=config.grid_step * rng_grid.random(2))

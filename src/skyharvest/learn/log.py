@@ -6,26 +6,32 @@ the id of the flight that took it. A real step of S sample points towards K node
 
 A log belongs to one scenario: it stores the node count and a fingerprint of everything that determines
 the measurements (city, UAV, channel, nodes), and refuses to load into another. Files are written
-atomically and reload bit-for-bit (same arrays, same dtypes, same order). Campaign files (CSV /
-Parquet tables a user can write by hand) are read and written by ``campaign``.
+atomically and reload bit-for-bit (same arrays, same dtypes, same order). A file read back is untrusted:
+``npz_archive.read_npz`` checks every member's header before loading it, ``_from_arrays`` every field, and
+``check_fits`` the rows against the scenario they are used in. Campaign files (CSV / Parquet tables a user
+can write by hand) are read and written by ``campaign``.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
-import zipfile
-import zlib
 from pathlib import Path
 
 import numpy as np
 
+from .. import limits
 from .._io import atomic_write
-from ..errors import LearningError
+from ..errors import LearningError, SkyharvestError
+from ..npz_archive import read_npz
 
 FORMAT = "skyharvest-measurement-log"
 VERSION = 1
 _KEYS = ("format", "version", "n_nodes", "fingerprint", "uav_xy", "node", "gain_db", "flight")
+# What each member of the file must be, checked on its npy header before anything is allocated.
+_MEMBERS = {"format": ("U", 0), "version": (None, 0), "n_nodes": ("i", 0), "fingerprint": ("U", 0),
+            "uav_xy": ("f", 2), "node": ("i", 1), "gain_db": ("f", 1), "flight": ("i", 1)}
+POSITION_TOL_M = 1e-6  # a logged UAV position may lie this far outside the map (rounding), no further
 
 
 def scenario_fingerprint(scenario) -> str:
@@ -92,7 +98,11 @@ class MeasurementLog:
     def next_flight(self) -> int:
         """The id a new flight should take (one more than the largest so far, 0 for an empty log)."""
         f = self.flight
-        return int(f.max()) + 1 if len(f) else 0
+        nxt = int(f.max()) + 1 if len(f) else 0
+        if nxt > limits.MAX_FLIGHT_ID:
+            raise LearningError(f"flight: the log's flight ids reach the limit {limits.MAX_FLIGHT_ID}; no new flight "
+                                "id is left (renumber the campaign's flights from 0)")
+        return nxt
 
     # ---- reading ---------------------------------------------------------------------------------
     @property
@@ -174,8 +184,15 @@ class MeasurementLog:
                 "uav_xy": uav_xy.copy(), "node": node.copy(), "gain_db": gain_db.copy(), "flight": flight.copy()}
 
     @classmethod
-    def from_state_dict(cls, d: dict) -> "MeasurementLog":
-        return cls._from_arrays({k: np.asarray(d[k]) for k in _KEYS if k in d}, "measurement log state")
+    def from_state_dict(cls, d: dict, where: str = "measurement log state") -> "MeasurementLog":
+        """The log of ``state_dict`` (e.g. from a checkpoint), checked as a file is; then ``check_fits``."""
+        if not isinstance(d, dict):
+            raise LearningError(f"{where}: not a measurement log (a {type(d).__name__}, expected a mapping)")
+        try:
+            arrays = {k: np.asarray(d[k]) for k in _KEYS if k in d}
+        except (ValueError, TypeError) as exc:
+            raise LearningError(f"{where}: not a measurement log ({' '.join(str(exc).split())[:80]})") from None
+        return cls._from_arrays(arrays, where)
 
     def save(self, path: str | Path, *, overwrite: bool = False) -> Path:
         uav_xy, node, gain_db, flight = self.arrays
@@ -186,24 +203,20 @@ class MeasurementLog:
                          n_nodes=np.array(self.n_nodes, dtype=np.int64), fingerprint=np.array(self.fingerprint),
                          uav_xy=uav_xy, node=node, gain_db=gain_db, flight=flight)
 
-        return atomic_write(path, write, overwrite=overwrite)
+        try:
+            return atomic_write(path, write, overwrite=overwrite)
+        except SkyharvestError:
+            raise
+        except OSError as exc:  # name the destination, never the temporary file beside it
+            reason = exc.strerror or type(exc).__name__
+            raise LearningError(f"measurement log {path}: cannot write ({reason})") from None
 
     @classmethod
     def load(cls, path: str | Path, n_nodes: int | None = None, fingerprint: str | None = None) -> "MeasurementLog":
         """Read a log; with ``n_nodes`` / ``fingerprint`` given, refuse one of another scenario."""
         path = Path(path)
         where = f"measurement log {path}"
-        try:
-            z = np.load(path, allow_pickle=False)
-            if not isinstance(z, np.lib.npyio.NpzFile):
-                raise LearningError(f"{where}: not a measurement log (expected an .npz archive)")
-            with z:
-                data = {k: z[k] for k in _KEYS if k in z.files}
-        except FileNotFoundError:
-            raise LearningError(f"{where}: not found") from None
-        except (OSError, ValueError, EOFError, zipfile.BadZipFile, KeyError, zlib.error) as exc:
-            reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-            raise LearningError(f"{where}: unreadable ({reason})") from None
+        data = read_npz(path, "measurement log", _MEMBERS, error=LearningError)
         log = cls._from_arrays(data, where)
         log._check_compatible(n_nodes if n_nodes is not None else log.n_nodes,
                               fingerprint if fingerprint is not None else log.fingerprint, where)
@@ -214,21 +227,32 @@ class MeasurementLog:
         missing = [k for k in _KEYS if k not in data]
         if missing:
             raise LearningError(f"{where}: not a measurement log (missing {missing[0]!r})")
-        if data["format"].shape != () or str(data["format"]) != FORMAT:
-            raise LearningError(f"{where}: not a measurement log (format {str(data['format'])[:40]!r})")
-        if data["version"].shape != () or data["version"].dtype.kind != "i" or int(data["version"]) != VERSION:
-            raise LearningError(f"{where}: unsupported version {str(data['version'])[:20]} (expected {VERSION})")
+        fmt, version = data["format"], data["version"]
+        if fmt.shape != () or fmt.dtype.kind != "U" or str(fmt) != FORMAT:
+            raise LearningError(f"{where}: not a measurement log (format {str(fmt)[:40]!r})")
+        if version.shape != () or version.dtype.kind not in "iu":
+            text = " ".join(str(version).split())[:20]
+            got = (f'"{text}" is a string' if version.dtype.kind in "US"
+                   else f"{text} is {version.dtype} of shape {version.shape}")
+            raise LearningError(f"{where}: version {got}, expected the integer {VERSION}")
+        if int(version) != VERSION:
+            raise LearningError(f"{where}: unsupported version {int(version)} (expected {VERSION})")
+        want = {"n_nodes": ("i", "an integer", 0), "fingerprint": ("U", "a string", 0),
+                "uav_xy": ("f8", "a float64 array (rows, 2)", 2), "node": ("i8", "an int64 array", 1),
+                "gain_db": ("f8", "a float64 array", 1), "flight": ("i8", "an int64 array", 1)}
+        for name, (code, text, ndim) in want.items():
+            a = data[name]
+            ok_type = a.dtype.kind == code if len(code) == 1 else a.dtype == np.dtype(code)
+            if not ok_type or a.ndim != ndim or (name == "uav_xy" and a.shape[1] != 2):
+                raise LearningError(f"{where}: {name}: {a.dtype} of shape {a.shape}, expected {text}")
         uav_xy, node, gain_db, flight = (data[k] for k in ("uav_xy", "node", "gain_db", "flight"))
-        shapes_ok = (uav_xy.ndim == 2 and uav_xy.shape[1] == 2 and node.ndim == gain_db.ndim == flight.ndim == 1
-                     and len(uav_xy) == len(node) == len(gain_db) == len(flight))
-        types_ok = (uav_xy.dtype == np.float64 and gain_db.dtype == np.float64 and node.dtype == np.int64
-                    and flight.dtype == np.int64 and data["n_nodes"].dtype.kind == "i" and data["n_nodes"].shape == ()
-                    and data["fingerprint"].shape == () and data["fingerprint"].dtype.kind == "U")
-        if not (shapes_ok and types_ok):
-            raise LearningError(f"{where}: corrupt (arrays of wrong shape or type)")
-        if int(data["n_nodes"]) < 1:
-            raise LearningError(f"{where}: corrupt (node count {int(data['n_nodes'])})")
-        log = cls(int(data["n_nodes"]), str(data["fingerprint"]))
+        if not (len(uav_xy) == len(node) == len(gain_db) == len(flight)):
+            raise LearningError(f"{where}: uav_xy, node, gain_db, flight: lengths differ "
+                                f"({len(uav_xy)}, {len(node)}, {len(gain_db)}, {len(flight)})")
+        n_nodes = int(data["n_nodes"])
+        if not 1 <= n_nodes <= limits.MAX_NODES:
+            raise LearningError(f"{where}: n_nodes: {n_nodes} is not a node count 1..{limits.MAX_NODES}")
+        log = cls(n_nodes, str(data["fingerprint"]))
         try:
             _check_rows(uav_xy, node, gain_db, flight, log.n_nodes, "rows")
         except LearningError as exc:
@@ -237,20 +261,55 @@ class MeasurementLog:
             log._chunks.append((uav_xy.copy(), node.copy(), gain_db.copy(), flight.copy()))
         return log
 
+    def check_fits(self, scenario, where: str) -> None:
+        """Refuse, in one line naming ``where`` and the field, rows that ``scenario`` cannot have produced: a
+        UAV position off its map (beyond POSITION_TOL_M), a gain not finite or beyond limits.MAX_ABS_DB, a
+        node index outside its nodes, a flight id outside 0..limits.MAX_FLIGHT_ID. A log that passes
+        cannot misplace anything it is learned with; call it wherever a log is loaded for a scenario."""
+        K = len(scenario.nodes_xy)
+        if self.n_nodes != K:
+            raise LearningError(f"{where}: n_nodes: the log has {self.n_nodes} nodes but the scenario has {K}")
+        uav_xy, node, gain_db, flight = self.arrays
+        if not len(node):
+            return
+        w, h = (float(v) for v in scenario.city.size)
+        tol = POSITION_TOL_M
+        with np.errstate(invalid="ignore"):
+            bad = {
+                "uav_xy": (~np.all(np.isfinite(uav_xy) & (uav_xy >= -tol) & (uav_xy <= np.array([w, h]) + tol), axis=1),
+                           f"must lie on the map [0, {w:g}] x [0, {h:g}] m"),
+                "node": ((node < 0) | (node >= K), f"must be a node index 0..{K - 1}"),
+                "gain_db": (~(np.abs(gain_db) <= limits.MAX_ABS_DB),
+                            f"must be a finite gain within +-{limits.MAX_ABS_DB:g} dB"),
+                "flight": ((flight < 0) | (flight > limits.MAX_FLIGHT_ID),
+                           f"must be a flight id 0..{limits.MAX_FLIGHT_ID}"),
+            }
+        first = min(((int(np.argmax(m)), name) for name, (m, _) in bad.items() if m.any()), default=None)
+        if first is None:
+            return
+        i, name = first
+        got = {"uav_xy": lambda: f"({uav_xy[i, 0]:g}, {uav_xy[i, 1]:g})", "node": lambda: str(node[i]),
+               "gain_db": lambda: f"{gain_db[i]:g}", "flight": lambda: str(flight[i])}[name]()
+        raise LearningError(f"{where}: row {i + 1}, {name}: {bad[name][1]} (got {got})")
+
     def _check_compatible(self, n_nodes: int, fingerprint: str, where: str) -> None:
         if int(n_nodes) != self.n_nodes:
-            raise LearningError(f"{where}: has {self.n_nodes} nodes but the scenario has {n_nodes}")
+            raise LearningError(f"{where}: n_nodes: has {self.n_nodes} nodes but the scenario has {n_nodes}")
         if fingerprint != self.fingerprint:
-            raise LearningError(f"{where}: recorded in another scenario (fingerprint {self.fingerprint[:12]!r} "
+            raise LearningError(f"{where}: fingerprint: recorded in another scenario ({self.fingerprint[:12]!r} "
                                 f"!= {fingerprint[:12]!r})")
 
 
 def _check_rows(uav_xy, node, gain_db, flight, n_nodes: int, where: str) -> None:
     if len(node) == 0:
         return
-    if not (np.isfinite(uav_xy).all() and np.isfinite(gain_db).all()):
-        raise LearningError(f"{where}: positions and gains must be finite numbers")
+    if not np.isfinite(uav_xy).all():
+        raise LearningError(f"{where}: uav_xy: positions must be finite numbers")
+    if not np.isfinite(gain_db).all():
+        raise LearningError(f"{where}: gain_db: gains must be finite numbers")
     if node.min() < 0 or node.max() >= n_nodes:
-        raise LearningError(f"{where}: node index out of range 0..{n_nodes - 1}")
+        raise LearningError(f"{where}: node: index out of range 0..{n_nodes - 1}")
     if flight.min() < 0:
-        raise LearningError(f"{where}: flight ids must be >= 0")
+        raise LearningError(f"{where}: flight: ids must be >= 0")
+    if flight.max() > limits.MAX_FLIGHT_ID:
+        raise LearningError(f"{where}: flight: ids must be <= {limits.MAX_FLIGHT_ID} (got {int(flight.max())})")

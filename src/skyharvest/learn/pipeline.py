@@ -132,6 +132,7 @@ def run_pipeline(scenario, flights: int, seed: int, log: MeasurementLog | None =
         true_world = scenario.world()
     fresh = MeasurementLog.for_scenario(scenario)
     if log is not None:
+        log.check_fits(scenario, "`log`")  # a log passed through the API is checked as a file would be
         fresh.extend(log)
     log = fresh
     fly_random_safe(true_world, log, int(flights), int(seed), penalty=scenario.penalty)

@@ -1,0 +1,315 @@
+"""The files a sweep reads back, checked as untrusted input: one validator per record kind.
+
+A sweep folder may sit on a shared filesystem, so a run summary (``runs/<id>.json``), an error record
+(``runs/<id>.error.json``), the manifest and an ``events.jsonl`` row are checked for types, shapes,
+ranges and finiteness before anything uses them; a bad one is refused in one line naming the file and
+the field. Names that become paths (run ids, scenario tags, methods) are safe names: one path component,
+no separator, no ``..``, no control character. This module is also the one place that derives those
+names (``scenario_tag``, ``run_id_of``) and the figure inputs a summary stores (``figure_inputs``), so
+that ``report`` never has to rebuild the scenario a summary names.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from pathlib import Path
+
+from .. import limits
+from .._io import read_json_object
+from ..errors import SkyharvestError
+
+MAX_SCORE = 1.5  # a score is expected data over the exact optimum: above 1 only by rounding; 1.5 is a typo
+MAX_NAME = 160  # characters of a safe name (run ids are file names: well under the 255 bytes of a name)
+MAX_TEXT = 4096  # characters of a scenario argument or another free-text field shown in a table
+MAX_STEPS = 2 * limits.MAX_BATTERY_STEPS  # actions of one flight (hovering costs half a move)
+MAX_DISTANCE_M = 3 * limits.MAX_COORDINATE_M  # a localization error
+MAX_DATA = 1e12  # expected data, bits/s/Hz
+MAX_SECONDS = 1e9
+MAX_SEED = 2**63 - 1
+MANIFEST_VERSION = 1
+
+_SAFE = re.compile(r"[\w][\w .+,=@-]*")  # a letter or digit first (no hidden file), Unicode letters allowed
+_UNSAFE_CHAR = re.compile(r"[^\w .+,=@-]")
+
+
+def is_safe_name(name) -> bool:
+    return (isinstance(name, str) and 0 < len(name) <= MAX_NAME and _SAFE.fullmatch(name) is not None
+            and ".." not in name and not name.endswith((" ", ".")))
+
+
+def safe_name(text: str) -> str:
+    """``text`` made a safe name: every other character becomes ``_``, ``..`` becomes ``_``."""
+    s = _UNSAFE_CHAR.sub("_", text).replace("..", "_")
+    s = re.sub(r"^[^\w]+", "", s)[:MAX_NAME].rstrip(" .")
+    return s if is_safe_name(s) else "scenario"
+
+
+def scenario_tag(scenario: str) -> str:
+    """The name of a scenario in run ids and report file names: the file's name without ``.toml`` (a
+    builtin name as it is), made safe, so that no file name derived from it leaves its folder."""
+    name = Path(scenario).name
+    if name.endswith(".toml") and len(name) > len(".toml"):
+        name = name[: -len(".toml")]
+    return safe_name(name)
+
+
+def run_id_of(scenario: str, method: str, seed: int) -> str:
+    return f"{scenario_tag(scenario)}__{method}__seed{seed}"
+
+
+# ---- field checks -------------------------------------------------------------------------------------
+def _show(v) -> str:
+    text = repr(v)
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
+class _Check:
+    """Raises one line ``{path}: not a valid {what}: {field}: {problem} (got {value})``."""
+
+    def __init__(self, where, what: str):
+        self.where, self.what = str(where), what
+
+    def fail(self, field: str, problem: str, value=None, show: bool = True):
+        got = f" (got {_show(value)})" if show else ""
+        raise SkyharvestError(f"{self.where}: not a valid {self.what}: {field}: {problem}{got}")
+
+    def obj(self, d, field: str, required: tuple = (), optional: tuple | None = None) -> dict:
+        if not isinstance(d, dict):
+            self.fail(field, "must be a JSON object", d)
+        for k in required:
+            if k not in d:
+                self.fail(f"{field}.{k}" if field else k, "missing", show=False)
+        if optional is not None:
+            extra = sorted(set(d) - set(required) - set(optional))
+            if extra:
+                self.fail(f"{field}.{extra[0]}" if field else extra[0], "unknown key", show=False)
+        return d
+
+    def integer(self, v, field: str, lo: int, hi: int) -> int:
+        if isinstance(v, bool) or not isinstance(v, int):
+            self.fail(field, "must be a whole number", v)
+        if not lo <= v <= hi:
+            self.fail(field, f"must be in [{lo}, {hi}]", v)
+        return v
+
+    def number(self, v, field: str, lo: float, hi: float) -> float:
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            self.fail(field, "must be a number", v)
+        try:
+            v = float(v)
+        except OverflowError:  # an integer beyond any float
+            self.fail(field, f"must be a finite number in [{lo:g}, {hi:g}]", v)
+        if not math.isfinite(v) or not lo <= v <= hi:
+            self.fail(field, f"must be a finite number in [{lo:g}, {hi:g}]", v)
+        return v
+
+    def text(self, v, field: str, max_len: int = MAX_TEXT) -> str:
+        if not isinstance(v, str):
+            self.fail(field, "must be a string", v)
+        if not v or len(v) > max_len or any(ord(c) < 32 or ord(c) == 127 for c in v):
+            self.fail(field, f"must be one line of 1 to {max_len} characters", v)
+        return v
+
+    def name(self, v, field: str) -> str:
+        if not is_safe_name(v):
+            self.fail(field, "must be a safe name (letters, digits, ' ._+,=@-'; no path, no '..')", v)
+        return v
+
+    def array(self, v, field: str, max_len: int, min_len: int = 0) -> list:
+        if not isinstance(v, list):
+            self.fail(field, "must be a list", v)
+        if not min_len <= len(v) <= max_len:
+            self.fail(field, f"must hold {min_len} to {max_len} entries", len(v))
+        return v
+
+    def points(self, v, field: str, max_len: int, min_len: int = 0, lo=None, hi=None) -> list:
+        """A list of [x, y] within [lo, hi] (default: the coordinate limit)."""
+        lo = (-limits.MAX_COORDINATE_M,) * 2 if lo is None else lo
+        hi = (limits.MAX_COORDINATE_M,) * 2 if hi is None else hi
+        for i, p in enumerate(self.array(v, field, max_len, min_len)):
+            self.array(p, f"{field}[{i}]", 2, 2)
+            for k in range(2):
+                self.number(p[k], f"{field}[{i}][{k}]", lo[k], hi[k])
+        return v
+
+    def distances(self, v, field: str) -> list | None:
+        if v is None:
+            return None
+        for i, x in enumerate(self.array(v, field, limits.MAX_NODES)):
+            self.number(x, f"{field}[{i}]", 0.0, MAX_DISTANCE_M)
+        return v
+
+
+# ---- run summary ----------------------------------------------------------------------------------------
+SUMMARY_KEYS = ("status", "run_id", "scenario_arg", "method", "seed", "optimum", "real_episodes_to_95", "curve",
+                "seconds")
+FIGURE_KEYS = ("city_size", "city_boxes", "nodes_xy", "known", "trajectory")
+
+
+def check_run_summary(d, path) -> dict:
+    """A finished run's summary as ``report`` and ``sweep`` use it; returns it, or raises one line."""
+    from ..agents.evaluate import real_episodes_to
+
+    c = _Check(path, "run summary")
+    c.obj(d, "", SUMMARY_KEYS)
+    if d["status"] != "ok":
+        c.fail("status", "must be 'ok' in a run summary", d["status"])
+    c.name(d["run_id"], "run_id")
+    c.text(d["scenario_arg"], "scenario_arg")
+    c.name(d["method"], "method")
+    c.integer(d["seed"], "seed", 0, MAX_SEED)
+    if d["run_id"] != run_id_of(d["scenario_arg"], d["method"], d["seed"]):
+        c.fail("run_id", f"is not the run of its scenario, method and seed "
+               f"({run_id_of(d['scenario_arg'], d['method'], d['seed'])!r})", d["run_id"])
+    if Path(path).name != f"{d['run_id']}.json":
+        c.fail("run_id", "does not match the file name", d["run_id"])
+    c.number(d["optimum"], "optimum", 1e-300, MAX_DATA)
+    c.number(d["seconds"], "seconds", 0.0, MAX_SECONDS)
+    curve = c.array(d["curve"], "curve", limits.MAX_ITERATIONS, 1)
+    for i, e in enumerate(curve):
+        f = f"curve[{i}]"
+        c.obj(e, f, ("real_episodes", "score", "expected_data", "actions"))
+        if c.integer(e["real_episodes"], f"{f}.real_episodes", 1, limits.MAX_ITERATIONS) != i + 1:
+            c.fail(f"{f}.real_episodes", f"must be {i + 1} (episodes 1, 2, ... in order)", e["real_episodes"])
+        c.number(e["score"], f"{f}.score", 0.0, MAX_SCORE)
+        c.number(e["expected_data"], f"{f}.expected_data", 0.0, MAX_DATA)
+        if abs(e["expected_data"] - e["score"] * d["optimum"]) > 1e-6 * max(1.0, d["optimum"]):
+            c.fail(f"{f}.expected_data", "must be score x optimum", e["expected_data"])
+        for j, a in enumerate(c.array(e["actions"], f"{f}.actions", MAX_STEPS)):
+            c.integer(a, f"{f}.actions[{j}]", 0, 4)
+        c.distances(e.get("localization_error_m"), f"{f}.localization_error_m")
+    to95 = real_episodes_to([e["score"] for e in curve], 0.95)
+    if d["real_episodes_to_95"] != to95 or isinstance(d["real_episodes_to_95"], bool):
+        c.fail("real_episodes_to_95", f"does not match the curve (which gives {to95})", d["real_episodes_to_95"])
+    c.distances(d.get("localization_error_m"), "localization_error_m")
+    if "localization_error_m" in curve[-1] and d.get("localization_error_m") != curve[-1]["localization_error_m"]:
+        c.fail("localization_error_m", "must be the last curve entry's", d.get("localization_error_m"))
+    est = d.get("estimated_positions")
+    if est is not None:
+        c.points(est, "estimated_positions", limits.MAX_NODES, 1)
+    if d.get("figure") is not None:
+        _check_figure(c, d["figure"], est)
+    return d
+
+
+def _check_figure(c: _Check, f, est) -> None:
+    c.obj(f, "figure", FIGURE_KEYS, FIGURE_KEYS)
+    size = c.array(f["city_size"], "figure.city_size", 2, 2)
+    for k in range(2):
+        c.number(size[k], f"figure.city_size[{k}]", limits.MIN_LENGTH_M, limits.MAX_CITY_EXTENT_M)
+    m = limits.MAX_COORDINATE_M
+    for i, b in enumerate(c.array(f["city_boxes"], "figure.city_boxes", limits.MAX_BUILDINGS)):
+        c.array(b, f"figure.city_boxes[{i}]", 5, 5)
+        x0, y0, x1, y1 = (c.number(b[k], f"figure.city_boxes[{i}][{k}]", -m, m) for k in range(4))
+        c.number(b[4], f"figure.city_boxes[{i}][4]", 0.0, m)
+        if not (x0 < x1 and y0 < y1):
+            c.fail(f"figure.city_boxes[{i}]", "must be [x_min, y_min, x_max, y_max, height]", b)
+    nodes = c.points(f["nodes_xy"], "figure.nodes_xy", limits.MAX_NODES, 1)
+    known = c.array(f["known"], "figure.known", len(nodes), len(nodes))
+    for i, k in enumerate(known):
+        if not isinstance(k, bool):
+            c.fail(f"figure.known[{i}]", "must be true or false", k)
+    if est is not None and len(est) != len(nodes):
+        c.fail("estimated_positions", f"must hold one position per node ({len(nodes)})", len(est))
+    c.points(f["trajectory"], "figure.trajectory", MAX_STEPS + 1, 1, (0.0, 0.0), tuple(size))
+
+
+def load_run_summary(path) -> dict:
+    return check_run_summary(read_json_object(path, "run summary"), path)
+
+
+def figure_inputs(scenario, actions) -> dict:
+    """What Fig. 2 draws, stored in a run summary: the city, the true nodes, the flown positions."""
+    import numpy as np
+
+    from ..world import Lattice
+
+    u, city = scenario.uav, scenario.city
+    lat = Lattice(tuple(u.start), tuple(u.end), u.step, city.size)
+    p, path = lat.start_index, [lat.start_index]
+    for a in actions:
+        p = int(lat.neighbor[p, a])
+        if p < 0:
+            raise SkyharvestError(f"{scenario.source}: a stored flight leaves the lattice")
+        path.append(p)
+    return {"city_size": [float(x) for x in city.size], "city_boxes": np.asarray(city.boxes, float).tolist(),
+            "nodes_xy": scenario.nodes_xy.tolist(), "known": [bool(k) for k in scenario.known],
+            "trajectory": lat.positions[np.array(path)].tolist()}
+
+
+# ---- error record ---------------------------------------------------------------------------------------
+def check_error_record(d, path) -> dict:
+    c = _Check(path, "error record")
+    c.obj(d, "", ("status", "run_id", "error"))
+    if d["status"] != "error":
+        c.fail("status", "must be 'error' in an error record", d["status"])
+    c.name(d["run_id"], "run_id")
+    if Path(path).name != f"{d['run_id']}.error.json":
+        c.fail("run_id", "does not match the file name", d["run_id"])
+    c.text(d["error"], "error", 100_000)
+    for k in ("scenario_arg", "method"):
+        if k in d:
+            c.text(d[k], k)
+    if "seed" in d:
+        c.integer(d["seed"], "seed", 0, MAX_SEED)
+    if "traceback" in d and not isinstance(d["traceback"], str):
+        c.fail("traceback", "must be a string", d["traceback"])
+    return d
+
+
+def load_error_record(path) -> dict:
+    return check_error_record(read_json_object(path, "error record"), path)
+
+
+# ---- manifest -------------------------------------------------------------------------------------------
+SETTINGS_KEYS = ("scenarios", "methods", "seeds", "real_episodes", "config")
+
+
+def check_manifest(d, path) -> dict:
+    c = _Check(path, "manifest")
+    c.obj(d, "", ("version", "settings"), ("created",))
+    if isinstance(d["version"], bool) or d["version"] != MANIFEST_VERSION or not isinstance(d["version"], int):
+        c.fail("version", f"unsupported manifest version (this version reads the number {MANIFEST_VERSION})",
+               d["version"])
+    if "created" in d:
+        c.text(d["created"], "created", 64)
+    s = c.obj(d["settings"], "settings", SETTINGS_KEYS, SETTINGS_KEYS)
+    for i, x in enumerate(c.array(s["scenarios"], "settings.scenarios", 100_000, 1)):
+        c.text(x, f"settings.scenarios[{i}]")
+    methods = c.array(s["methods"], "settings.methods", 1000, 1)
+    for i, x in enumerate(methods):
+        c.name(x, f"settings.methods[{i}]")
+    for i, x in enumerate(c.array(s["seeds"], "settings.seeds", limits.MAX_ITERATIONS, 1)):
+        c.integer(x, f"settings.seeds[{i}]", 0, MAX_SEED)
+    eps = c.obj(s["real_episodes"], "settings.real_episodes", tuple(methods), tuple(methods))
+    for m, n in eps.items():
+        c.integer(n, f"settings.real_episodes.{m}", 1, limits.MAX_ITERATIONS)
+    c.obj(s["config"], "settings.config")
+    return d
+
+
+def load_manifest(path) -> dict:
+    return check_manifest(read_json_object(path, "manifest"), path)
+
+
+# ---- events.jsonl ---------------------------------------------------------------------------------------
+EVENT_KEYS = ("method", "seed", "real_episodes", "score", "expected_data", "steps", "localization_error_m",
+              "seconds")
+
+
+def check_event(row, where) -> dict:
+    """One ``events.jsonl`` row (``where``: the file and line); ``seconds`` may be null (a row rebuilt from
+    the checkpoint, its time unknown)."""
+    c = _Check(where, "run log row")
+    c.obj(row, "", EVENT_KEYS, EVENT_KEYS)
+    c.name(row["method"], "method")
+    c.integer(row["seed"], "seed", 0, MAX_SEED)
+    c.integer(row["real_episodes"], "real_episodes", 1, limits.MAX_ITERATIONS)
+    c.number(row["score"], "score", 0.0, MAX_SCORE)
+    c.number(row["expected_data"], "expected_data", 0.0, MAX_DATA)
+    c.integer(row["steps"], "steps", 0, MAX_STEPS)
+    c.distances(row["localization_error_m"], "localization_error_m")
+    if row["seconds"] is not None:
+        c.number(row["seconds"], "seconds", 0.0, MAX_SECONDS)
+    return row
