@@ -18,22 +18,20 @@ def atomic_write(path: str | os.PathLike, write: Callable[[Path], None], *, over
     path = Path(path)
     if path.exists() and not overwrite:
         raise SkyharvestError(f"{path}: already exists (refusing to overwrite; remove it or pass `overwrite=True`)")
-    try:
+    tmp_path = None
+    try:  # an OSError names the file the user asked for, never our temporary one
         path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    except OSError as exc:
-        raise SkyharvestError(f"{path}: could not be written ({exc.strerror or type(exc).__name__})") from None
-    os.close(fd)
-    tmp_path = Path(tmp)
-    try:
+        os.close(fd)
+        tmp_path = Path(tmp)
         write(tmp_path)
         with open(tmp_path, "rb+") as fh:
             os.fsync(fh.fileno())
         os.replace(tmp_path, path)
-    except OSError as exc:  # name the file the user asked for, never our temporary one
+    except OSError as exc:
         raise SkyharvestError(f"{path}: could not be written ({exc.strerror or type(exc).__name__})") from None
     finally:
-        if tmp_path.exists():
+        if tmp_path is not None and tmp_path.exists():
             tmp_path.unlink()
     return path
 
@@ -44,6 +42,19 @@ def atomic_write_text(path: str | os.PathLike, text: str, *, overwrite: bool = F
 
 def atomic_write_json(path: str | os.PathLike, obj: Any, *, overwrite: bool = False) -> Path:
     return atomic_write_text(path, json.dumps(obj, indent=1) + "\n", overwrite=overwrite)
+
+
+def _unreadable(path, what: str, exc: OSError) -> SkyharvestError:
+    return SkyharvestError(f"{path}: unreadable {what} ({exc.strerror or type(exc).__name__})")
+
+
+def _check_stat(st: os.stat_result, path, what: str, cap: int) -> None:
+    """A regular file of at most ``cap`` bytes, or one error line."""
+    if not stat.S_ISREG(st.st_mode):
+        kind = "a directory" if stat.S_ISDIR(st.st_mode) else "not a regular file (a FIFO, device or socket)"
+        raise SkyharvestError(f"{path}: unreadable {what} ({kind})")
+    if st.st_size > cap:
+        raise SkyharvestError(f"{path}: {what} of {st.st_size} bytes is over the limit of {cap} bytes")
 
 
 def read_regular_bytes(path: str | os.PathLike, what: str, *, max_bytes: int | None = None) -> bytes:
@@ -57,21 +68,16 @@ def read_regular_bytes(path: str | os.PathLike, what: str, *, max_bytes: int | N
     try:
         fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
     except OSError as exc:
-        raise SkyharvestError(f"{path}: unreadable {what} ({exc.strerror or type(exc).__name__})") from None
+        raise _unreadable(path, what, exc) from None
     try:
-        st = os.fstat(fd)
-        if not stat.S_ISREG(st.st_mode):
-            kind = "a directory" if stat.S_ISDIR(st.st_mode) else "not a regular file (a FIFO, device or socket)"
-            raise SkyharvestError(f"{path}: unreadable {what} ({kind})")
-        if st.st_size > cap:
-            raise SkyharvestError(f"{path}: {what} of {st.st_size} bytes is over the limit of {cap} bytes")
+        _check_stat(os.fstat(fd), path, what, cap)
         with os.fdopen(fd, "rb", closefd=False) as fh:
             data = fh.read(cap + 1)
     except OSError as exc:
-        raise SkyharvestError(f"{path}: unreadable {what} ({exc.strerror or type(exc).__name__})") from None
+        raise _unreadable(path, what, exc) from None
     finally:
         os.close(fd)
-    if len(data) > cap:
+    if len(data) > cap:  # it grew after the check
         raise SkyharvestError(f"{path}: {what} is over the limit of {cap} bytes")
     return data
 
@@ -82,16 +88,11 @@ def check_regular_file(path: str | os.PathLike, what: str, *, max_bytes: int | N
     from . import limits
 
     path = Path(path)
-    cap = limits.MAX_BINARY_FILE_BYTES if max_bytes is None else max_bytes
     try:
         st = os.stat(path)
     except OSError as exc:
-        raise SkyharvestError(f"{path}: unreadable {what} ({exc.strerror or type(exc).__name__})") from None
-    if not stat.S_ISREG(st.st_mode):
-        kind = "a directory" if stat.S_ISDIR(st.st_mode) else "not a regular file (a FIFO, device or socket)"
-        raise SkyharvestError(f"{path}: unreadable {what} ({kind})")
-    if st.st_size > cap:
-        raise SkyharvestError(f"{path}: {what} of {st.st_size} bytes is over the limit of {cap} bytes")
+        raise _unreadable(path, what, exc) from None
+    _check_stat(st, path, what, limits.MAX_BINARY_FILE_BYTES if max_bytes is None else max_bytes)
     return path
 
 
