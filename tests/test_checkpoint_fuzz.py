@@ -168,6 +168,21 @@ def _finished_short(s):
     s["done"] = 2
 
 
+def _drop(path: str):
+    def edit(s):
+        *head, last = _keys(path)
+        node = s
+        for k in head:
+            node = node[k]
+        del node[last]
+    return edit
+
+
+def _flown_is_the_scored_flight(s):
+    """A valid safe flight in flown_actions (the greedy one), its recorded value left: not what it collects."""
+    s["curve"][0]["flown_actions"] = list(s["curve"][0]["actions"])
+
+
 CASES = [
     ("model-aided", "runner.t", _set("runner.t", math.inf)),
     ("model-aided", "runner.t", _set("runner.t", 10**30)),
@@ -220,6 +235,15 @@ CASES = [
     ("model-aided", "runner.log.flight", _set("runner.log.flight", lambda f: f + 1)),
     ("model-aided", "runner.log", _set("runner.log.gain_db", _nan_at)),
     ("model-aided", "curve[0].deep", _set("curve[0].deep", _deep(limits.MAX_NESTING))),
+    # the flight the episode flew: a complete safe flight, its value the true one (the first dp flight is random)
+    ("model-aided-dp", "curve[0].flown_score", _set("curve[0].flown_score", lambda x: x + 0.01)),
+    ("model-aided-dp", "curve[0].flown_expected_data", _set("curve[0].flown_expected_data", lambda x: 2 * x)),
+    ("model-aided-dp", "curve[0].flown_expected_data", _flown_is_the_scored_flight),
+    ("model-aided-dp", "curve[0].flown_actions[0]", _set("curve[0].flown_actions[0]", 9)),
+    ("model-aided-dp", "curve[0].flown_actions", _set("curve[0].flown_actions", lambda a: a[:-1])),
+    ("model-aided-dp", "curve[0].flown_score", _set("curve[0].flown_score", "0.5")),
+    ("model-aided", "curve[0]: missing field 'flown_actions'", _drop("curve[0].flown_actions")),
+    ("model-aided", "curve[0]: missing field 'flown_score'", _drop("curve[0].flown_score")),
 ]
 
 

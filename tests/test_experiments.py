@@ -152,7 +152,9 @@ def test_report_on_synthetic_sweep(tmp_path):
     dq = s[s["method"] == "dqn"].iloc[0]
     assert dq["reached_95"] == 0 and dq["to95_median"] == float("inf")  # best seed tops out at 0.9
     md = Path(written["summary_md"]).read_text()
-    assert md.count("\n") == 4 and "standard DQN" in md and "model-aided DQN" in md
+    table = md.split("\n\n")[0]
+    assert table.count("\n") == 3 and "standard DQN" in table and "model-aided DQN" in table  # header, rule, 2 rows
+    assert "### What the real flights collected" in md
     csv = Path(written["summary_csv"]).read_text().splitlines()
     assert len(csv) == 3 and csv[0].startswith("scenario,method,runs")
 

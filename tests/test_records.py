@@ -8,6 +8,7 @@ from file contents stay inside their folder.
 
 import json
 import random
+import re
 import shutil
 from pathlib import Path
 
@@ -53,6 +54,7 @@ def cheap_figures(monkeypatch):
     monkeypatch.setattr(report_module, "figure_curves", lambda curves, scenario: scenario)
     monkeypatch.setattr(report_module, "figure_localization", lambda curves, scenario: scenario)
     monkeypatch.setattr(report_module, "figure_trajectory", lambda run: run["run_id"])
+    monkeypatch.setattr(report_module, "figure_cumulative", lambda runs, order: [r["run_id"] for r in runs])
     monkeypatch.setattr(plotting, "save_figure",
                         lambda fig, path, overwrite=False: atomic_write(path, lambda p: p.write_text(str(fig)),
                                                                         overwrite=overwrite))
@@ -272,12 +274,74 @@ def test_every_field_check_names_its_field(genuine):
              (("real_episodes_to_95",), 4, "real_episodes_to_95: does not match the curve"),
              (("figure", "trajectory", 0, 0), 1e6, "figure.trajectory[0][0]: must be a finite number in [0, 150]"),
              (("figure", "known"), [True], "figure.known: must hold 3 to 3 entries"),
-             (("method",), "../dqn", "method: must be a safe name")]
+             (("method",), "../dqn", "method: must be a safe name"),
+             (("curve", 1, "flown_score"), 2.0, "curve[1].flown_score: must be a finite number in [0, 1.5]"),
+             (("curve", 0, "flown_actions", 0), 7, "curve[0].flown_actions[0]: must be in [0, 4]"),
+             (("curve", 0, "flown_actions"), [], "curve[0].flown_actions: must hold 1 to"),
+             (("curve", 2, "flown_expected_data"), 0.0, "curve[2].flown_expected_data: must be flown_score x optimum"),
+             (("curve", 2, "flown_expected_data"), -1.0, "curve[2].flown_expected_data: must be a finite number")]
     for path_in, value, text in cases:
         bad = _set(json.loads(json.dumps(d)), path_in, value)
         with pytest.raises(SkyharvestError, match="^" + str(path).replace(".", r"\.") + ": not a valid run summary: ") as exc:
             check_run_summary(bad, path)
         assert text in str(exc.value)
+
+
+def test_a_summary_stores_every_flown_flight_or_none(sc, genuine, tmp_path):
+    """A summary of this version carries the three flown keys in every curve point; one of an older version
+    none (it loads, and the sweep counts it finished); a summary with some of them is refused, naming the point
+    and the key."""
+    # catches: records.py _check_flown deciding per point (`any(k in e ...)`) instead of by curve[0]: a point
+    # without its flown flight would load, and the report's cumulative would skip that flight
+    d = _summary(genuine)
+    path = genuine / "runs" / "tiny__dqn__seed0.json"
+    assert all({"flown_actions", "flown_expected_data", "flown_score"} <= set(c) for c in d["curve"])
+    old = json.loads(json.dumps(d))
+    for c in old["curve"]:
+        for k in ("flown_actions", "flown_expected_data", "flown_score"):
+            del c[k]
+    assert check_run_summary(json.loads(json.dumps(old)), path)["curve"] == old["curve"]
+    for broken, text in ((("curve", 1, "flown_score"), "curve[1].flown_score: missing"),
+                         (("curve", 0, "flown_actions"), "curve[0].flown_actions: missing")):
+        bad = json.loads(json.dumps(d))
+        del _get(bad, broken[:-1])[broken[-1]]
+        with pytest.raises(SkyharvestError, match=re.escape(text)):
+            check_run_summary(bad, path)
+    partial = json.loads(json.dumps(old))
+    partial["curve"][2]["flown_score"] = d["curve"][2]["flown_score"]
+    with pytest.raises(SkyharvestError, match=re.escape("curve[2].flown_score: must be absent, as in curve[0]")):
+        check_run_summary(partial, path)
+    # an older finished summary in a sweep folder is a finished run: kept as it is, not redone
+    out = tmp_path / "sw"
+    shutil.copytree(genuine, out)
+    (out / "runs" / "tiny__dqn__seed0.json").write_text(json.dumps(old))
+    before = _tree(out)
+    assert sweep([sc], ["dqn"], 2, 3, out, config=FAST, progress=False) == {"total": 2, "skipped": 2, "ok": 0,
+                                                                              "error": 0}
+    assert _tree(out) == before
+
+
+def test_event_rows_with_and_without_flown_score(stopped, tmp_path):
+    """A current row's flown_score is range-checked; a row of an older version (no flown_score) is read with it
+    null; given the checkpoint's curve, such a row is rebuilt from the curve, so the log holds what was flown."""
+    # catches: records.py check_event `c.number(row["flown_score"], "flown_score", 0.0, MAX_SCORE)` dropped
+    from skyharvest.agents.tracking import EVENTS, RunTracker
+
+    src, curve = stopped
+    one, two = (json.loads(line) for line in (src / EVENTS).read_text().splitlines())
+    assert one["flown_score"] == curve[0]["flown_score"] and check_event(one, "row") == one
+    assert check_event({**one, "flown_score": None}, "row")["flown_score"] is None
+    for bad in (1.6, -0.1, "0.5", True, float("nan")):
+        with pytest.raises(SkyharvestError, match=r"^ev\.jsonl: line 1: not a valid run log row: flown_score: "):
+            check_event({**one, "flown_score": bad}, "ev.jsonl: line 1")
+    older = {k: v for k, v in one.items() if k != "flown_score"}
+    assert check_event(older, "row") == {**older, "flown_score": None}
+    out = tmp_path / "r"
+    out.mkdir()
+    (out / EVENTS).write_text(json.dumps(older) + "\n" + json.dumps(two) + "\n")
+    assert [json.loads(r) for r in RunTracker(out, "dqn", 0, first_episode=3).rows] == [{**older, "flown_score": None}, two]
+    rows = [json.loads(r) for r in RunTracker(out, "dqn", 0, first_episode=3, curve=curve).rows]
+    assert [r["flown_score"] for r in rows] == [c["flown_score"] for c in curve[:2]] and rows[1] == two
 
 
 # ---- fuzz: run summary and error record through `report` --------------------------------------------------

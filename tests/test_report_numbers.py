@@ -29,6 +29,11 @@ RUNS = {
         2: ([0.96, 0.97, 0.50, 0.60], [192.0, 194.0, 100.0, 120.0], None, 9.0),
     },
 }
+# expected data of the flights flown in episodes 1..4 (optimum 200); None: a summary written before flights were
+# scored (left out of the flown columns)
+FLOWN = {("model-aided", 0): [40.0, 180.0, 180.0, 200.0], ("model-aided", 1): [100.0, 180.0, 200.0, 200.0],
+         ("model-aided", 2): [160.0, 200.0, 180.0, 100.0], ("dqn", 0): [20.0, 40.0, 60.0, 80.0],
+         ("dqn", 1): [60.0, 100.0, 160.0, 200.0], ("dqn", 2): None}
 # real episodes to 95 % (score >= 0.95 from that episode on), worked out by hand from the scores above
 TO95 = {("model-aided", 0): 2, ("model-aided", 1): 3, ("model-aided", 2): 3, ("dqn", 0): 4, ("dqn", 1): None,
         ("dqn", 2): None}
@@ -38,6 +43,7 @@ TO95 = {("model-aided", 0): 2, ("model-aided", 1): 3, ("model-aided", 2): 3, ("d
 def hand_sweep(tmp_path, monkeypatch):
     monkeypatch.setattr(report_module, "figure_curves", lambda curves, scenario: scenario)
     monkeypatch.setattr(report_module, "figure_localization", lambda curves, scenario: scenario)
+    monkeypatch.setattr(report_module, "figure_cumulative", lambda runs, order: f"{len(runs)} runs, {order}")
     monkeypatch.setattr(plotting, "save_figure",
                         lambda fig, path, overwrite=False: atomic_write(path, lambda p: p.write_text(str(fig)),
                                                                         overwrite=overwrite))
@@ -45,8 +51,11 @@ def hand_sweep(tmp_path, monkeypatch):
     runs.mkdir(parents=True)
     for method, seeds in RUNS.items():
         for seed, (scores, data, loc, seconds) in seeds.items():
+            flown = FLOWN[method, seed]
             curve = [{"real_episodes": e + 1, "score": s, "expected_data": x, "actions": [1, 0],
-                      "localization_error_m": None if loc is None else loc[e]}
+                      "localization_error_m": None if loc is None else loc[e],
+                      **({} if flown is None else {"flown_actions": [3, 0], "flown_expected_data": flown[e],
+                                                   "flown_score": flown[e] / 200.0})}
                      for e, (s, x) in enumerate(zip(scores, data))]
             run_id = f"hand__{method}__seed{seed}"
             (runs / f"{run_id}.json").write_text(json.dumps({
@@ -82,16 +91,54 @@ def test_summary_table_cell_by_cell(hand_sweep):
                      "0.800 [0.700–0.880] | — | 7.0 |")
     # the model-aided runs have estimates but no stored figure inputs and a scenario that is not builtin
     assert notes == ["Fig. 2 of hand not drawn: runs/hand__model-aided__seed0.json has no figure inputs "
-                     "(written by an older version) and its scenario is not builtin (rebuild_figures loads it)"]
-    assert f"Note: {notes[0]}." in md and "fig2_hand" not in written
-    assert sorted(written) == ["curves", "fig1_hand", "localization_hand", "summary_csv", "summary_md"]
+                     "(written by an older version) and its scenario is not builtin (rebuild_figures loads it)",
+                     "1 run summary without flown flights (written by an older version) left out of the flown "
+                     "columns and cumulative_data.png: runs/hand__dqn__seed2.json"]
+    assert f"Note: {notes[0]}." in md and f"Note: {notes[1]}." in md and "fig2_hand" not in written
+    assert sorted(written) == ["cumulative_data", "curves", "fig1_hand", "flown_csv", "localization_hand",
+                               "summary_csv", "summary_md"]
+    # the figure is given every run (it keeps those with flown flights) and the registry's order
+    assert written["cumulative_data"].read_text() == "6 runs, ['model-aided', 'dqn']"
+
+
+def test_flown_table_cell_by_cell(hand_sweep):
+    """The first flight's flown score and the cumulative data over the first N flights / (N x optimum),
+    worked out by hand from FLOWN: the dqn run without flown flights is left out; N = 5 counts the 4 flights."""
+    # catches: flown.py cumulative `np.cumsum(data) / (np.arange(1, len + 1) * optimum)` -> `/ optimum` (a sum,
+    # not a share of n x the optimum), and has_flown ignored (an old summary counted as zero)
+    written = make_report(hand_sweep)
+    f = pd.read_csv(written["flown_csv"])
+    assert list(f["method"]) == ["model-aided", "dqn"]
+    # model-aided: first flights 40, 100, 160 of 200 -> 0.2, 0.5, 0.8; four flights: 600, 680, 640 of 800
+    # -> 0.75, 0.85, 0.80. dqn: first 20, 60 -> 0.1, 0.3; four flights: 200, 520 of 800 -> 0.25, 0.65
+    want = {"model-aided": {"runs": 3, "first_flown_score_median": 0.5, "first_flown_score_q25": 0.35,
+                            "first_flown_score_q75": 0.65, "cumulative1_mean": 0.5, "cumulative1_q25": 0.35,
+                            "cumulative1_q75": 0.65, "regret1_mean": 0.5, "cumulative5_mean": 0.8,
+                            "cumulative5_q25": 0.775, "cumulative5_q75": 0.825, "regret5_mean": 0.2,
+                            "cumulative1_flights_min": 1, "cumulative5_flights_min": 4, "cumulative5_flights_max": 4},
+            "dqn": {"runs": 2, "first_flown_score_median": 0.2, "first_flown_score_q25": 0.15,
+                    "first_flown_score_q75": 0.25, "cumulative1_mean": 0.2, "regret1_mean": 0.8,
+                    "cumulative5_mean": 0.45, "cumulative5_q25": 0.35, "cumulative5_q75": 0.55, "regret5_mean": 0.55,
+                    "cumulative5_flights_min": 4}}
+    for _, row in f.iterrows():
+        for col, value in want[row["method"]].items():
+            assert row[col] == pytest.approx(value, rel=1e-12), (row["method"], col)
+    md = (hand_sweep / "report" / "summary.md").read_text().splitlines()
+    i = md.index("### What the real flights collected")
+    assert md[i + 4] == ("| method | runs | first flight flown score (median [IQR]) | cumulative, N = 1 (mean [IQR]) | "
+                         "regret, N = 1 | cumulative, N = 5 (mean [IQR]) | regret, N = 5 |")
+    assert md[i + 6] == (f"| {registry.label('model-aided')} | 3 | 0.500 [0.350–0.650] | 0.500 [0.350–0.650] | "
+                         "0.500 | 0.800 [0.775–0.825] (N = 4) | 0.200 |")
+    assert md[i + 7] == (f"| {registry.label('dqn')} | 2 | 0.200 [0.150–0.250] | 0.200 [0.150–0.250] | 0.800 | "
+                         "0.450 [0.350–0.550] (N = 4) | 0.550 |")
+    assert f"Note: {registry.label('dqn')}: runs shorter than 5 real flights count all their flights (N = 4)." in md
 
 
 def test_curves_csv_cell_by_cell(hand_sweep):
     written = make_report(hand_sweep)
     c = pd.read_csv(written["curves"])
     assert list(c.columns) == ["scenario", "method", "seed", "real_episodes", "score", "expected_data", "optimum",
-                               "localization_error_median_m", "localization_error_max_m"]
+                               "flown_score", "localization_error_median_m", "localization_error_max_m"]
     nan = float("nan")
     # (method, seed, episode, score, expected data, median and max localization error), files in name order
     want = [("dqn", 0, 1, 0.20, 40, nan, nan), ("dqn", 0, 2, 0.50, 100, nan, nan), ("dqn", 0, 3, 0.70, 140, nan, nan),
@@ -108,8 +155,21 @@ def test_curves_csv_cell_by_cell(hand_sweep):
     for (_, row), (method, seed, e, score, data, med, mx) in zip(c.iterrows(), want):
         assert (row["scenario"], row["method"], row["seed"], row["real_episodes"]) == (SCENARIO, method, seed, e)
         assert row["score"] == score and row["expected_data"] == data and row["optimum"] == 200.0
+        flown = FLOWN[method, seed]
+        if flown is None:  # a summary without flown flights: missing, not 0
+            assert pd.isna(row["flown_score"])
+        else:
+            assert row["flown_score"] == flown[e - 1] / 200.0
         for col, value in (("localization_error_median_m", med), ("localization_error_max_m", mx)):
             assert (pd.isna(row[col]) and value != value) or row[col] == value, (method, seed, e, col)
+
+
+_OLD_FLOWN = ("note: 1 run summary without flown flights (written by an older version) left out of the flown "
+              "columns and cumulative_data.png: runs/{}.json")
+
+
+def _notes(out: str) -> list[str]:
+    return [line for line in out.splitlines() if line.startswith("note:")]
 
 
 def test_a_builtin_scenario_of_an_older_summary_gets_its_figure(tmp_path, capsys):
@@ -130,7 +190,7 @@ def test_a_builtin_scenario_of_an_older_summary_gets_its_figure(tmp_path, capsys
         "localization_error_m": [1.0, 2.0, 3.0, 4.0], "estimated_positions": [[50.0, 50.0]] * 6, "seconds": 1.0}))
     assert main(["report", str(tmp_path / "sw")]) == 0
     out = capsys.readouterr().out
-    assert "fig2_paper: " in out and "note:" not in out
+    assert "fig2_paper: " in out and _notes(out) == [_OLD_FLOWN.format("paper__model-aided__seed0")]
     assert (tmp_path / "sw" / "report" / "fig2_paper.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
@@ -151,7 +211,7 @@ def test_older_summaries_of_a_scenario_file_are_drawn_only_when_asked(tmp_path, 
     assert "fig2_tiny" not in out and "its scenario is not builtin (--rebuild-figures loads it)" in out
     assert main(["report", str(tmp_path / "sw"), "--rebuild-figures"]) == 0
     out = capsys.readouterr().out
-    assert "fig2_tiny: " in out and "note:" not in out
+    assert "fig2_tiny: " in out and _notes(out) == [_OLD_FLOWN.format("tiny__model-aided__seed0")]
 
 
 def test_localization_figure_draws_only_its_scenario():

@@ -68,6 +68,11 @@ model.exploration -> test_model_exploration_switch_and_thresholds
 model.explore_uncertainty_m -> test_model_exploration_switch_and_thresholds
 model.explore_channel_db -> test_model_exploration_switch_and_thresholds
 model.plan_samples -> test_model_plan_samples_zero_is_the_most_likely_world
+model.in_flight -> test_in_flight.py::test_in_flight_setting_switches_the_flight
+model.replan_every -> test_in_flight.py::test_replanning_told_the_truth_flies_the_optimum
+model.in_flight_grid_m -> test_in_flight.py::test_in_flight_settings_reach_the_learner
+model.in_flight_model_error_db -> test_in_flight.py::test_in_flight_settings_reach_the_learner
+model.in_flight_tempering -> test_in_flight.py::test_in_flight_settings_reach_the_learner
 obs_encoding -> test_obs_encoding_sets_the_network_input
 learning -> test_learning_table_reaches_the_learner
 penalty -> test_penalty_of_settings_and_of_the_scenario
@@ -143,7 +148,8 @@ learning.floor_level_db -> test_learning_setting_changes_the_result
 learning.floor_slope_db -> test_learning_setting_changes_the_result
 
 Model-aided planning (agents/planning.py) has no setting of its own: it reads ``model.plan_samples`` and
-the exploration settings through ``agents/world_model.py``, the reads the model.* tests above exercise.
+the exploration settings through ``agents/world_model.py``, the reads the model.* tests above exercise;
+its in-flight replanning (``model.in_flight`` and the ``in_flight_*`` keys) is tested in test_in_flight.py.
 """
 
 from __future__ import annotations

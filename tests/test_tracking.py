@@ -28,6 +28,9 @@ def test_events_log_matches_the_curve_after_resume(tiny_file, tmp_path):
     ev = pd.read_json(tmp_path / "r" / "events.jsonl", lines=True)
     assert list(ev["real_episodes"]) == [1, 2, 3, 4, 5]  # no duplicate, none lost
     assert list(ev["score"]) == pytest.approx([c["score"] for c in res.curve], rel=1e-12)
+    # what each episode flew, not the greedy flight after it (the dqn's epsilon-greedy flights differ from it)
+    assert list(ev["flown_score"]) == pytest.approx([c["flown_score"] for c in res.curve], rel=1e-12)
+    assert list(ev["flown_score"]) != list(ev["score"])
     assert ev["seconds"].notna().all() and (ev["seconds"].diff().dropna() >= 0).all()
     assert set(ev["method"]) == {"dqn"}
 
@@ -43,6 +46,9 @@ def test_tensorboard_scalars(tiny_file, tmp_path):
     scores = acc.Scalars("score")
     assert [s.step for s in scores] == [1, 2, 3, 4]
     assert [s.value for s in scores] == pytest.approx([c["score"] for c in res.curve], rel=1e-6)
+    flown = acc.Scalars("flown_score")
+    assert [s.step for s in flown] == [1, 2, 3, 4]
+    assert [s.value for s in flown] == pytest.approx([c["flown_score"] for c in res.curve], rel=1e-6)
 
 
 @pytest.mark.ray
@@ -71,7 +77,8 @@ def test_a_first_episode_tracker_never_reads_the_old_log(tmp_path):
     os.mkfifo(tmp_path / EVENTS)
     tracker = RunTracker(tmp_path, "dqn", 3, first_episode=1, curve=[])
     assert tracker.rows == []
-    tracker.episode({"real_episodes": 1, "score": 0.5, "expected_data": 2.0, "actions": [1, 0, 2]}, 1.25)
+    tracker.episode({"real_episodes": 1, "score": 0.5, "expected_data": 2.0, "actions": [1, 0, 2],
+                     "flown_actions": [0, 1], "flown_expected_data": 1.0, "flown_score": 0.25}, 1.25)
     assert [json.loads(line) for line in (tmp_path / EVENTS).read_text().splitlines()] == [
         {"method": "dqn", "seed": 3, "real_episodes": 1, "score": 0.5, "expected_data": 2.0, "steps": 3,
-         "localization_error_m": None, "seconds": 1.25}]
+         "flown_score": 0.25, "localization_error_m": None, "seconds": 1.25}]

@@ -43,7 +43,9 @@ def tiny6(tiny_file):
 
 
 def _curve(res):
-    return [(c["score"], c["expected_data"], tuple(c["actions"])) for c in res.curve]
+    """What a run scored after each episode and what the episode flew (``flown_*``)."""
+    return [(c["score"], c["expected_data"], tuple(c["actions"]), tuple(c["flown_actions"]), c["flown_score"])
+            for c in res.curve]
 
 
 @pytest.mark.parametrize("method", METHODS)
@@ -56,6 +58,9 @@ def test_evaluation_is_the_true_value_of_the_flown_actions(tiny6, method):
         assert c["expected_data"] == pytest.approx(ref.trajectory_value(tiny6, c["actions"]), rel=1e-9)
         assert c["score"] == pytest.approx(c["expected_data"] / res.optimum, rel=1e-12)
         assert 0.0 <= c["score"] <= 1.0 + 1e-12
+        # the flight the episode flew, valued the same way
+        assert c["flown_expected_data"] == pytest.approx(ref.trajectory_value(tiny6, c["flown_actions"]), rel=1e-9)
+        assert c["flown_score"] == pytest.approx(c["flown_expected_data"] / res.optimum, rel=1e-12)
     if method.startswith("model-aided"):
         assert res.localization_error_m is not None and len(res.localization_error_m) == int((~tiny6.known).sum())
 
@@ -119,7 +124,7 @@ def test_resume_equals_the_unbroken_run(tiny6, tmp_path, method):
     train(tiny6, method, 1, 4, cfg(), out=tmp_path / "b", stop_after=2)
     assert not (tmp_path / "b" / "result.json").exists()
     resumed = train(tiny6, method, 1, 4, cfg(), out=tmp_path / "b", resume=True)
-    assert _curve(resumed) == _curve(whole)
+    assert _curve(resumed) == _curve(whole)  # the flights after the resume fly as the unbroken run's did
     assert resumed.localization_error_m == whole.localization_error_m
     ra = json.loads((tmp_path / "a" / "result.json").read_text())
     rb = json.loads((tmp_path / "b" / "result.json").read_text())
@@ -149,6 +154,7 @@ def test_resume_after_sigkill_equals_the_unbroken_run(tiny_file, tiny6, tmp_path
     whole = train(tiny6, "model-aided", 2, 4, cfg())
     assert [c["score"] for c in resumed["curve"]] == [c["score"] for c in whole.curve]
     assert [c["actions"] for c in resumed["curve"]] == [c["actions"] for c in whole.curve]
+    assert [c["flown_actions"] for c in resumed["curve"]] == [c["flown_actions"] for c in whole.curve]
     assert resumed["localization_error_m"] == whole.localization_error_m
 
 
@@ -165,7 +171,8 @@ def test_train_cli_json_contract(tiny_file, tmp_path, capsys):
     assert {"method", "seed", "optimum", "real_episodes_to_95", "curve", "localization_error_m", "seconds"} <= set(d)
     assert d["method"] == "model-aided-dp" and d["seed"] == 1 and len(d["curve"]) == 2
     assert [c["real_episodes"] for c in d["curve"]] == [1, 2]
-    assert all({"score", "expected_data", "actions"} <= set(c) for c in d["curve"])
+    assert all({"score", "expected_data", "actions", "flown_actions", "flown_expected_data", "flown_score"} <= set(c)
+               for c in d["curve"])
     assert (out / "final.png").exists() and (out / "events.jsonl").exists()
     before = (out / "result.json").read_text()
     # an existing run directory is never overwritten without --resume

@@ -33,6 +33,7 @@ MAX_BUILDING_HEIGHT_M = 1_000.0  # a building (the tallest on Earth is 828 m); G
 MAX_MESH_CELLS = 50_000_000  # grid cells of one cluster of touching boxes when the city is meshed
 MAX_GAIN_DB = 0.0  # a measured channel gain (received minus sent power): above it, not a path-loss channel
 MAX_LOS_ENTRIES = 50_000_000  # (cell, building) pairs and cells of the line-of-sight grid index (~800 MB)
+MAX_IN_FLIGHT_ENTRIES = 30_000_000  # (candidate node position, sample point) pairs the in-flight learner tabulates
 
 # --- learning and agents -----------------------------------------------------------------------------------
 MAX_BUFFER = 10_000_000  # replay transitions

@@ -92,6 +92,11 @@ class ModelAidedConfig:
     explore_channel_db: float = 3.0  # ... or some class's curve is uncertain by more than this at 100 m
     plan_samples: int = 16  # both model-aided methods plan / train in the posterior-expected world: step data
     # averaged over the most likely world and this many posterior draws (0: the most likely world alone)
+    in_flight: str = "default"  # learn and replan during real flights: default (on for model-aided-mpc only) | on | off
+    replan_every: int = 1  # in flight: update the learned world and replan every this many steps
+    in_flight_grid_m: float = 10.0  # in flight: step of the grid of candidate node positions (m)
+    in_flight_model_error_db: float = 1.0  # in flight: added in quadrature to the learned shadowing (dB)
+    in_flight_tempering: float = 1.0  # in flight: node likelihoods raised to 1 / this (>= 1; > 1 less confident)
 
 
 @dataclass(frozen=True)
@@ -137,6 +142,11 @@ class TrainConfig:
             (0 < m.gamma <= 1, "model.gamma: must be in (0, 1]"),
             (m.exploration in ("thompson", "none"), "model.exploration: must be thompson or none"),
             (m.plan_samples >= 0, "model.plan_samples: must be >= 0"),
+            (m.in_flight in ("default", "on", "off"), "model.in_flight: must be default, on or off"),
+            (m.replan_every >= 1, "model.replan_every: must be >= 1"),
+            (m.in_flight_grid_m > 0, "model.in_flight_grid_m: must be > 0"),
+            (m.in_flight_model_error_db >= 0, "model.in_flight_model_error_db: must be >= 0"),
+            (m.in_flight_tempering >= 1, "model.in_flight_tempering: must be >= 1"),
             (m.explore_uncertainty_m >= 0 and m.explore_channel_db >= 0,
              "model: explore_uncertainty_m and explore_channel_db must be >= 0"),
             (not (m.relabel and m.sim_reward == "sampled"), "model.relabel: needs sim_reward = expected"),
@@ -179,7 +189,9 @@ def _limit_ranges():
                "conv_kernels": (1, L.MAX_HIDDEN), "conv_kernel_size": side}
     model = {"sim_episodes": it, "sim_min_episodes": it, "sim_max_episodes": it, "sim_sync_steps": it,
              "sim_parallel": (1, L.MAX_BATCH), "plan_samples": rep,
-             "explore_uncertainty_m": (0, L.MAX_CITY_EXTENT_M), "explore_channel_db": (0, L.MAX_ABS_DB)}
+             "explore_uncertainty_m": (0, L.MAX_CITY_EXTENT_M), "explore_channel_db": (0, L.MAX_ABS_DB),
+             "replan_every": (1, L.MAX_BATTERY_STEPS), "in_flight_grid_m": (L.MIN_LENGTH_M, L.MAX_CITY_EXTENT_M),
+             "in_flight_model_error_db": (0, L.MAX_SIGMA_DB), "in_flight_tempering": (1, L.MAX_ITERATIONS)}
     top = {"torch_threads": (1, L.MAX_THREADS)}
     return {"dqn": dqn, "map_dqn": map_dqn, "model": model, "": top}
 

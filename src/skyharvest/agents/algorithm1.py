@@ -29,6 +29,7 @@ from .dqn import DQNAgent
 from .dqn_method import DQNMethod, update_from
 from .evaluate import greedy_rollout
 from .features import ObsEncoder
+from .replanning import Replanner, in_flight_on
 from .schedules import count_episode, epsilon
 from .world_model import WorldModel, delegated
 
@@ -50,6 +51,7 @@ class ModelAidedDQN(DQNMethod):
         self.info: dict = {}
         self.sim_buffer = ReplayBuffer(ctx.cfg.dqn.buffer_size, OBS_DIM)
         self.sim_rng = np.random.default_rng([ctx.seed, 1])
+        self.replanner = Replanner(ctx, lambda: self.log, lambda: self.learned_world) if in_flight_on(ctx, False) else None
 
     def real_episode(self, e: int) -> None:
         agent, m = self.agent, self.ctx.cfg.model
@@ -65,8 +67,10 @@ class ModelAidedDQN(DQNMethod):
             store(*step)
             log(*step)
 
-        self.info = {"explored": self.explore_plan is not None}
-        if self.explore_plan is not None:
+        self.info = {"explored": self.explore_plan is not None and self.replanner is None}
+        if self.replanner is not None:  # beyond the paper: the real flight learns and replans in flight
+            self.replanner.fly(on_step)
+        elif self.explore_plan is not None:
             self.ctx.fly_plan(self.explore_plan, on_step)
         elif e == 1 and m.first_flight == "random-safe":
             self.ctx.fly_random_safe(np.random.default_rng([self.ctx.seed, 2]), on_step)
@@ -124,6 +128,8 @@ class ModelAidedDQN(DQNMethod):
                 "sim_rng": self.sim_rng.bit_generator.state, **self.world_model.state_dict()}
 
     def load_state_dict(self, d: dict) -> None:
+        if self.replanner is not None:
+            self.replanner.reset()
         super().load_state_dict(d)
         self.sim_buffer.load_state_dict(d["sim_buffer"])
         self.sim_rng.bit_generator.state = d["sim_rng"]

@@ -6,9 +6,9 @@ Checked: every leaf (type, size within ``limits.MAX_ARRAY_ELEMENTS``, real numbe
 ``limits.MAX_ABS_STATE_VALUE``), then each part against the freshly built method: networks and optimiser
 against its own (shapes, dtypes, settings), replay buffers (every stored observation a lattice state, every
 transition one the safety controller allows), RNG states (a valid state of the same bit generator), counters
-against the episodes done, plans as complete safe flights, the curve against the true value of its actions,
-the measurement log against the scenario's map (``MeasurementLog.check_fits``) and the learner's estimates
-inside the map. One ``SkyharvestError`` line names the file and the field path.
+against the episodes done, plans as complete safe flights, the curve against the true value of its actions
+(the greedy flight's and the flown one's), the measurement log against the scenario's map
+(``MeasurementLog.check_fits``) and the learner's estimates inside the map. One ``SkyharvestError`` line names the file and the field path.
 """
 
 from __future__ import annotations
@@ -20,6 +20,7 @@ import torch
 
 from .. import limits, mdp
 from ..errors import SkyharvestError
+from .evaluate import FLOWN_KEYS
 from .checkpoint_fields import (Bad, array, boolean, flight_plan, integer, keys, optional, real, rng_state,
                                 short, strict_equal, tensor_like)
 
@@ -104,7 +105,7 @@ def _check_torch_rng(v) -> None:
 
 
 # ---- the curve --------------------------------------------------------------------------------------------
-_BASE = {"real_episodes", "score", "expected_data", "actions", "localization_error_m"}
+_BASE = {"real_episodes", "score", "expected_data", "actions", "localization_error_m", *FLOWN_KEYS}
 
 
 def _curve_fields(runner, curve) -> set:
@@ -124,8 +125,6 @@ def _curve_fields(runner, curve) -> set:
 
 
 def _check_curve(curve, done: int, ctx, fields: set) -> None:
-    from ..planner import fly
-
     if not isinstance(curve, list):
         raise Bad("curve", f"a {type(curve).__name__}, not a list")
     if len(curve) != done:
@@ -136,14 +135,8 @@ def _check_curve(curve, done: int, ctx, fields: set) -> None:
         w = f"curve[{i}]"
         keys(c, w, fields)
         integer(c["real_episodes"], f"{w}.real_episodes", i + 1, i + 1)
-        actions = flight_plan(c["actions"], f"{w}.actions", ctx)
-        value = fly(ctx.world, actions, ctx.safety).expected_data
-        data = real(c["expected_data"], f"{w}.expected_data", 0.0)
-        if not math.isclose(data, value, rel_tol=1e-9, abs_tol=1e-12):
-            raise Bad(f"{w}.expected_data", f"{data:g} is not the value of its actions ({value:g})")
-        score = real(c["score"], f"{w}.score", 0.0)
-        if not math.isclose(score, value / ctx.optimum, rel_tol=1e-9, abs_tol=1e-12):
-            raise Bad(f"{w}.score", f"{score:g} is not expected_data / optimum ({value / ctx.optimum:g})")
+        _check_flight(c, w, ctx, "")  # the greedy flight after the episode
+        _check_flight(c, w, ctx, "flown_")  # the flight the episode flew
         optional(_distances, c["localization_error_m"], f"{w}.localization_error_m", n_unknown, far, False)
         for k in ("uncertainty_m", "radius90_m"):
             if k in c:
@@ -157,6 +150,20 @@ def _check_curve(curve, done: int, ctx, fields: set) -> None:
             gap = real(c["sim_gap"], f"{w}.sim_gap", 0.0, 1.0)
             if "sim_converged" in c and c["sim_converged"] != (gap <= m.sim_tolerance):
                 raise Bad(f"{w}.sim_converged", f"{c['sim_converged']} contradicts sim_gap {gap:g}")
+
+
+def _check_flight(c: dict, w: str, ctx, prefix: str) -> None:
+    """``{prefix}actions`` a complete safe flight, ``{prefix}expected_data`` and ``{prefix}score`` its true value."""
+    from ..planner import fly
+
+    actions = flight_plan(c[f"{prefix}actions"], f"{w}.{prefix}actions", ctx)
+    value = fly(ctx.world, actions, ctx.safety).expected_data
+    data = real(c[f"{prefix}expected_data"], f"{w}.{prefix}expected_data", 0.0)
+    if not math.isclose(data, value, rel_tol=1e-9, abs_tol=1e-12):
+        raise Bad(f"{w}.{prefix}expected_data", f"{data:g} is not the value of its actions ({value:g})")
+    score = real(c[f"{prefix}score"], f"{w}.{prefix}score", 0.0)
+    if not math.isclose(score, value / ctx.optimum, rel_tol=1e-9, abs_tol=1e-12):
+        raise Bad(f"{w}.{prefix}score", f"{score:g} is not {prefix}expected_data / optimum ({value / ctx.optimum:g})")
 
 
 def _distances(v, where: str, n: int, far: float, none_ok: bool) -> list:

@@ -20,6 +20,8 @@ class RunContext:
     """What every method shares: the scenario, the true world (real flights, scoring) and the seed.
 
     ``prior``: a measurement log from an earlier campaign that the model-aided methods start from.
+    ``flown``: the actions the latest real flight executed (after the safety controller), what ``train``
+    scores as flown; ``real_flights`` counts the real flights, so ``train`` sees that an episode flew one.
     """
 
     scenario: object
@@ -34,14 +36,20 @@ class RunContext:
         self.optimum = optimal_plan(self.world, self.safety).expected_data
         self.real_env = DataHarvestEnv(self.world, penalty=self.penalty, reward="sampled")
         self.real_env.reset(seed=self.seed)
+        self.flown: list[int] | None = None
+        self.real_flights = 0
 
     def fly_real(self, choose, on_step=None) -> list[int]:
-        """One real-world episode; ``choose(obs) -> action``; ``on_step(obs, a, r, next_obs, term, info)``."""
+        """One real-world episode; ``choose(obs) -> action``; ``on_step(obs, a, r, next_obs, term, info)``.
+
+        Returns the chosen actions; the executed ones (``info["action"]``) are kept in ``flown``."""
         obs, _ = self.real_env.reset()
         chosen, term = [], False
+        self.flown, self.real_flights = [], self.real_flights + 1
         while not term:
             a = int(choose(obs))
             next_obs, r, term, _, info = self.real_env.step(a)
+            self.flown.append(int(info["action"]))
             if on_step is not None:
                 on_step(obs, a, r, next_obs, term, info)
             chosen.append(a)
@@ -65,7 +73,7 @@ class Method(Protocol):
     """
 
     def real_episode(self, e: int) -> None:
-        """Fly real episode ``e`` (1-based) and learn from it."""
+        """Fly real episode ``e`` (1-based), one real flight through ``RunContext.fly_real``, and learn from it."""
 
     def evaluation_actions(self) -> list[int]:
         """The flight the method is scored by after this episode (its greedy policy or its plan)."""

@@ -1,4 +1,5 @@
-"""Scoring (docs/model.md section 8): the trajectory a greedy policy flies, by expected data in the true world."""
+"""Scoring (docs/model.md section 8): the trajectory a greedy policy flies, by expected data in the true world,
+and the same for the flight a real episode flew."""
 
 from __future__ import annotations
 
@@ -8,6 +9,9 @@ from .. import mdp
 from ..planner import fly
 from ..safety import SafetyController
 from ..world import World
+
+# What a curve point holds of the flight its real episode flew (docs/model.md section 8).
+FLOWN_KEYS = ("flown_actions", "flown_expected_data", "flown_score")
 
 
 @dataclass(frozen=True)
@@ -33,6 +37,18 @@ def greedy_rollout(policy, world: World, safety: SafetyController, observe=None)
 def evaluate_actions(true_world: World, safety: SafetyController, chosen, optimum: float) -> Evaluation:
     f = fly(true_world, chosen, safety)
     return Evaluation(f.expected_data / optimum, f.expected_data, f.executed)
+
+
+def evaluate_flown(true_world: World, safety: SafetyController, flown, optimum: float) -> Evaluation:
+    """A real flight's executed actions scored as ``evaluate_actions`` scores a greedy flight. They were
+    executed already, so the safety controller overriding one (or the flight not ending) is a bug."""
+    try:
+        ev = evaluate_actions(true_world, safety, flown, optimum)
+    except ValueError as exc:
+        raise RuntimeError(f"the real flight's executed actions are not a whole flight ({exc})") from None
+    if ev.actions != list(flown):
+        raise RuntimeError("the safety controller overrides an action the real flight executed")
+    return ev
 
 
 def real_episodes_to(curve_scores, threshold: float = 0.95) -> int | None:

@@ -109,6 +109,8 @@ for _s in (
     MethodSpec("model-aided", "model-aided DQN (Alg. 1)", "tab:red", True, _lazy(".algorithm1:ModelAidedDQN")),
     MethodSpec("model-aided-dp", "model-aided planning (DP on learned world)", "tab:purple", True,
                _lazy(".planning:ModelAidedPlanning")),
+    MethodSpec("model-aided-mpc", "model-aided planning, learning and replanning in flight", "tab:pink", True,
+               _lazy(".planning:ModelAidedPlanning", in_flight=True)),
     MethodSpec("map-dqn", "map-based DQN, Bayerlein et al. 2020 (perfect knowledge; paper's baseline)",
                "tab:green", False, _lazy(".baselines:MapDQN")),
     MethodSpec("map-dqn-mlp", "map-based DQN, radio-map crops + MLP (ablation)", "tab:olive", False,

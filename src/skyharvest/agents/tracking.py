@@ -1,9 +1,10 @@
 """What a run reports as it goes: a structured log (``events.jsonl``) and optional TensorBoard scalars.
 
 ``events.jsonl`` holds one JSON object per real episode (``pandas.read_json(path, lines=True)`` reads
-it). It is rewritten atomically after every episode; on resume the rows of episodes after the
-checkpoint (flown before a kill, then flown again) are dropped first, so it holds exactly the episodes
-of the result, never a duplicate. Rows read back are checked (``experiments.records.check_event``): a
+it): the greedy flight's score after it and ``flown_score``, the score of the flight it flew. It is
+rewritten atomically after every episode; on resume the rows of episodes after the checkpoint (flown
+before a kill, then flown again) are dropped first, so it holds exactly the episodes of the result,
+never a duplicate. Rows read back are checked (``experiments.records.check_event``): a
 torn, foreign or out-of-range row is dropped, and given the checkpoint's curve, a row that disagrees with
 it is replaced by one rebuilt from the curve (its ``seconds`` unknown: null). TensorBoard scalars (``tb/``,
 needs the ``tensorboard`` extra) are written with ``purge_step`` on resume for the same reason.
@@ -24,7 +25,8 @@ def event_row(method: str, seed: int, entry: dict, seconds: float | None) -> dic
     """The log row of one curve entry (the one definition of a row's fields)."""
     return {"method": method, "seed": seed, "real_episodes": entry["real_episodes"], "score": entry["score"],
             "expected_data": entry["expected_data"], "steps": len(entry["actions"]),
-            "localization_error_m": entry.get("localization_error_m"), "seconds": seconds}
+            "flown_score": entry["flown_score"], "localization_error_m": entry.get("localization_error_m"),
+            "seconds": seconds}
 
 
 class RunTracker:
@@ -80,6 +82,7 @@ class RunTracker:
             e = entry["real_episodes"]
             self.writer.add_scalar("score", entry["score"], e)
             self.writer.add_scalar("expected_data", entry["expected_data"], e)
+            self.writer.add_scalar("flown_score", entry["flown_score"], e)
             loc = entry.get("localization_error_m")
             if loc:
                 self.writer.add_scalar("localization_error_m/median", sorted(loc)[len(loc) // 2], e)

@@ -1,8 +1,9 @@
 """Training runs: one method, one seed, E real episodes, scored after every real episode.
 
 The methods are listed in ``registry``; this module runs one of them (a ``context.Method``): after each
-real episode it scores the method's greedy flight (docs/model.md section 8), logs the episode
-(``tracking``) and checkpoints the run atomically (``checkpoint``: networks, optimiser, buffers,
+real episode it scores the method's greedy flight (docs/model.md section 8) and the flight the episode
+actually flew (``flown_*``: the actions ``RunContext.fly_real`` executed, by the same evaluation), logs
+the episode (``tracking``) and checkpoints the run atomically (``checkpoint``: networks, optimiser, buffers,
 measurement log, every RNG), so a killed run resumed with ``resume=True`` ends exactly where an unbroken
 one does. Only real episodes count as samples.
 """
@@ -21,7 +22,7 @@ from ..errors import SkyharvestError
 from .checkpoint import CHECKPOINT, load_checkpoint, save_checkpoint
 from ..settings import TrainConfig
 from ..limits import MAX_ITERATIONS
-from .evaluate import evaluate_actions, real_episodes_to
+from .evaluate import evaluate_actions, evaluate_flown, real_episodes_to
 from . import registry
 from .baselines import StandardDQN  # noqa: F401 (re-exported)
 from .context import Method, RunContext
@@ -33,7 +34,8 @@ RESULT = "result.json"
 
 @dataclass
 class RunResult:
-    """One run: the score after every real episode (``curve``), the optimum, the final estimates."""
+    """One run: the score after every real episode and what the episode flew (``curve``), the optimum, the
+    final estimates."""
 
     method: str
     seed: int
@@ -105,13 +107,13 @@ def train(scenario, method: str, seed: int, real_episodes: int, cfg: TrainConfig
     tracker = RunTracker(out, method, seed, tensorboard, first_episode=done + 1, curve=result.curve)
     bar = _progress(real_episodes, done, method, seed) if progress else None
     for e in range(done + 1, real_episodes + 1):
+        flights = ctx.real_flights
         runner.real_episode(e)
+        flown = _flown(ctx, method, e, ctx.real_flights - flights)
         ev = evaluate_actions(ctx.world, ctx.safety, runner.evaluation_actions(), ctx.optimum)
         result.localization_error_m = runner.localization_error()
         result.estimated_positions = runner.estimated_positions()
-        extra = runner.episode_info()
-        result.curve.append({"real_episodes": e, "score": ev.score, "expected_data": ev.expected_data,
-                             "actions": ev.actions, "localization_error_m": result.localization_error_m, **extra})
+        result.curve.append(_entry(e, ev, flown, result.localization_error_m, runner.episode_info()))
         result.seconds = elapsed0 + time.perf_counter() - t_start
         # The log row goes first: a checkpoint of episode e then always has its row, and a row without its
         # checkpoint (killed in between) is dropped on resume and written again.
@@ -119,7 +121,7 @@ def train(scenario, method: str, seed: int, real_episodes: int, cfg: TrainConfig
         if ckpt_path is not None:
             save_checkpoint(ckpt_path, runner, ctx, result, e, real_episodes)
         if bar is not None:
-            bar.set_postfix(score=f"{ev.score:.3f}")
+            bar.set_postfix(score=f"{ev.score:.3f}", flown=f"{result.curve[-1]['flown_score']:.3f}")
             bar.update(1)
         if stop_after is not None and e >= stop_after:
             break
@@ -135,6 +137,26 @@ def train(scenario, method: str, seed: int, real_episodes: int, cfg: TrainConfig
         if log is not None:
             log.save(out / "measurements.npz", overwrite=True)
     return result
+
+
+def _flown(ctx: RunContext, method: str, e: int, flights: int):
+    """The real flight of episode ``e``, scored; exactly one per episode (else the method has a bug)."""
+    if flights != 1:
+        raise RuntimeError(f"method {method} flew {flights} real flights in real episode {e} (one expected): "
+                           "a bug in the method; every real episode flies once through RunContext.fly_real")
+    return evaluate_flown(ctx.world, ctx.safety, ctx.flown, ctx.optimum)
+
+
+def _entry(e: int, ev, flown, localization_error_m, extra: dict) -> dict:
+    """One curve point: the greedy flight after episode ``e`` (``score``...), the flight it flew (``flown_*``)
+    and the method's ``episode_info``, which may not reuse a base name."""
+    entry = {"real_episodes": e, "score": ev.score, "expected_data": ev.expected_data, "actions": ev.actions,
+             "localization_error_m": localization_error_m, "flown_actions": flown.actions,
+             "flown_expected_data": flown.expected_data, "flown_score": flown.score}
+    clash = sorted(set(entry) & set(extra))
+    if clash:
+        raise RuntimeError(f"episode_info field {clash[0]!r} reuses a curve field's name: a bug in the method")
+    return {**entry, **extra}
 
 
 def _prior_log(measurements, scenario, spec: registry.MethodSpec):

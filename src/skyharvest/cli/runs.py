@@ -17,7 +17,8 @@ def _add_train(sub) -> None:
         "train",
         help="train one method for E real episodes, scored after each against the exact optimum",
         description="Train one method on a scenario. After every real episode the greedy policy's flight is "
-        "scored by its expected data in the true world over the DP optimum (docs/model.md section 8). With --out, "
+        "scored by its expected data in the true world over the DP optimum (docs/model.md section 8), and so is "
+        "the flight the episode flew (each curve point's flown_score and flown_actions). With --out, "
         "the run is checkpointed atomically after each real episode and --resume continues it.",
     )
     p.add_argument("scenario", help="scenario TOML file, or a builtin scenario name (paper)")
@@ -70,6 +71,10 @@ def _run_train(args) -> int:
         print(f"{args.method}, seed {args.seed}: score {last['score']:.4f} after {last['real_episodes']} real "
               f"episodes ({last['expected_data']:.3f} of {result.optimum:.3f} bits/s/Hz); "
               f"real episodes to 95 %: {result.real_episodes_to_95}; {result.seconds:.1f} s")
+        flown = [c["flown_expected_data"] for c in result.curve]
+        print(f"flown: first flight {result.curve[0]['flown_score']:.4f} of the optimum; all {len(flown)} flights "
+              f"{sum(flown):.3f} bits/s/Hz, {sum(flown) / (len(flown) * result.optimum):.4f} of "
+              f"{len(flown)} x the optimum")
         if result.localization_error_m:
             errs = ", ".join(f"{e:.2f}" for e in result.localization_error_m)
             print(f"localization error of unknown nodes [m]: {errs}")
@@ -134,7 +139,9 @@ def _add_report(sub) -> None:
     p = sub.add_parser("report", help="figures and tables from a sweep directory",
                        description="Fig. 1 (collected data vs real episodes), Fig. 2 (final trajectory and "
                        "estimated nodes), localization error vs real episodes, and a markdown + CSV table of "
-                       "real episodes to 95 % and final scores per method.")
+                       "real episodes to 95 % and final scores per method; then what the real flights "
+                       "collected: first-flight flown score, cumulative data over the first N flights over N x "
+                       "the optimum and its regret (table, flown.csv, cumulative_data.png).")
     p.add_argument("dir", metavar="DIR", help="sweep directory")
     p.add_argument("--report-dir", metavar="OUT", help="where to write (default DIR/report)")
     p.add_argument("--rebuild-figures", action="store_true", help="draw Fig. 2 of runs summarised by an older "

@@ -17,6 +17,7 @@ from pathlib import Path
 
 from .. import limits
 from .._io import read_json_object
+from ..agents.evaluate import FLOWN_KEYS
 from ..errors import SkyharvestError
 
 MAX_SCORE = 1.5  # a score is expected data over the exact optimum: above 1 only by rounding; 1.5 is a typo
@@ -148,7 +149,8 @@ FIGURE_KEYS = ("city_size", "city_boxes", "nodes_xy", "known", "trajectory")
 
 
 def check_run_summary(d, path) -> dict:
-    """A finished run's summary as ``report`` and ``sweep`` use it; returns it, or raises one line."""
+    """A finished run's summary as ``report`` and ``sweep`` use it; returns it, or raises one line. Its curve
+    points carry the flown flight (``FLOWN_KEYS``) unless an older version wrote it."""
     from ..agents.evaluate import real_episodes_to
 
     c = _Check(path, "run summary")
@@ -178,6 +180,7 @@ def check_run_summary(d, path) -> dict:
             c.fail(f"{f}.expected_data", "must be score x optimum", e["expected_data"])
         for j, a in enumerate(c.array(e["actions"], f"{f}.actions", MAX_STEPS)):
             c.integer(a, f"{f}.actions[{j}]", 0, 4)
+        _check_flown(c, e, f, d["optimum"], any(k in curve[0] for k in FLOWN_KEYS))
         c.distances(e.get("localization_error_m"), f"{f}.localization_error_m")
     to95 = real_episodes_to([e["score"] for e in curve], 0.95)
     if d["real_episodes_to_95"] != to95 or isinstance(d["real_episodes_to_95"], bool):
@@ -191,6 +194,26 @@ def check_run_summary(d, path) -> dict:
     if d.get("figure") is not None:
         _check_figure(c, d["figure"], est)
     return d
+
+
+def _check_flown(c: _Check, e: dict, f: str, optimum: float, stored: bool) -> None:
+    """The flight a curve point's real episode flew: every one of ``FLOWN_KEYS`` in every point, or (a
+    summary written before flights were scored) none in any."""
+    if not stored:
+        extra = [k for k in FLOWN_KEYS if k in e]
+        if extra:
+            c.fail(f"{f}.{extra[0]}", "must be absent, as in curve[0] (a summary stores every flight or none)",
+                   show=False)
+        return
+    for k in FLOWN_KEYS:
+        if k not in e:
+            c.fail(f"{f}.{k}", "missing", show=False)
+    for j, a in enumerate(c.array(e["flown_actions"], f"{f}.flown_actions", MAX_STEPS, 1)):
+        c.integer(a, f"{f}.flown_actions[{j}]", 0, 4)
+    c.number(e["flown_score"], f"{f}.flown_score", 0.0, MAX_SCORE)
+    c.number(e["flown_expected_data"], f"{f}.flown_expected_data", 0.0, MAX_DATA)
+    if abs(e["flown_expected_data"] - e["flown_score"] * optimum) > 1e-6 * max(1.0, optimum):
+        c.fail(f"{f}.flown_expected_data", "must be flown_score x optimum", e["flown_expected_data"])
 
 
 def _check_figure(c: _Check, f, est) -> None:
@@ -296,13 +319,18 @@ def load_manifest(path) -> dict:
 # ---- events.jsonl ---------------------------------------------------------------------------------------
 EVENT_KEYS = ("method", "seed", "real_episodes", "score", "expected_data", "steps", "localization_error_m",
               "seconds")
+EVENT_OPTIONAL = ("flown_score",)  # absent from rows written before flights were scored
 
 
 def check_event(row, where) -> dict:
-    """One ``events.jsonl`` row (``where``: the file and line); ``seconds`` may be null (a row rebuilt from
-    the checkpoint, its time unknown)."""
+    """One ``events.jsonl`` row (``where``: the file and line), returned with every key of a current row.
+    ``seconds`` may be null (a row rebuilt from the checkpoint, its time unknown); so may ``flown_score``,
+    and a row without it (an older version's) is read with it null."""
     c = _Check(where, "run log row")
-    c.obj(row, "", EVENT_KEYS, EVENT_KEYS)
+    c.obj(row, "", EVENT_KEYS, EVENT_KEYS + EVENT_OPTIONAL)
+    row = {**row, "flown_score": row.get("flown_score")}
+    if row["flown_score"] is not None:
+        c.number(row["flown_score"], "flown_score", 0.0, MAX_SCORE)
     c.name(row["method"], "method")
     c.integer(row["seed"], "seed", 0, MAX_SEED)
     c.integer(row["real_episodes"], "real_episodes", 1, limits.MAX_ITERATIONS)

@@ -1,4 +1,5 @@
-"""Figures and tables from a sweep directory: the paper's Fig. 1 and Fig. 2, localization, a table.
+"""Figures and tables from a sweep directory: the paper's Fig. 1 and Fig. 2, localization, a table, and what
+the real flights collected (``flown``: first-flight flown score, cumulative data and regret, a figure).
 
 Everything is read from ``runs/*.json`` (one file per finished run), so a report can be made while a
 sweep is still running, and the same files load straight into pandas (``load_runs``, ``curves_frame``).
@@ -24,6 +25,7 @@ import numpy as np
 from .._io import atomic_write_text
 from ..agents import registry
 from ..errors import SkyharvestError
+from .flown import figure_cumulative, flown_frame, flown_markdown, has_flown
 from .records import figure_inputs, load_error_record, load_run_summary, scenario_tag
 
 
@@ -46,7 +48,8 @@ def load_errors(sweep_dir: str | Path) -> list[dict]:
 
 
 def curves_frame(runs: list[dict]):
-    """One row per (run, real episode): scenario, method, seed, real_episodes, score, expected_data, ..."""
+    """One row per (run, real episode): scenario, method, seed, real_episodes, score, expected_data, ...,
+    flown_score (missing for a summary written before flights were scored)."""
     import pandas as pd
 
     rows = []
@@ -56,6 +59,7 @@ def curves_frame(runs: list[dict]):
             rows.append({"scenario": r["scenario_arg"], "method": r["method"], "seed": r["seed"],
                          "real_episodes": c["real_episodes"], "score": c["score"],
                          "expected_data": c["expected_data"], "optimum": r["optimum"],
+                         "flown_score": c.get("flown_score", np.nan),
                          "localization_error_median_m": float(np.median(err)) if err else np.nan,
                          "localization_error_max_m": float(np.max(err)) if err else np.nan})
     return pd.DataFrame(rows)
@@ -272,13 +276,22 @@ def make_report(sweep_dir: str | Path, report_dir: str | Path | None = None, not
             figures.append((scenario, None))
     atomic_write_text(out / "curves.csv", curves.to_csv(index=False), overwrite=True)
     atomic_write_text(out / "summary.csv", summary.to_csv(index=False), overwrite=True)
-    table = markdown_table(summary)
+    order = _order({r["method"] for r in runs})
+    flown = flown_frame(runs, order)
+    atomic_write_text(out / "flown.csv", flown.to_csv(index=False), overwrite=True)
+    flown_md, flown_notes = flown_markdown(flown, runs)
+    skipped += flown_notes
+    table = markdown_table(summary) + flown_md
     if errors:
         table += f"\n{len(errors)} failed run(s): " + ", ".join(e["run_id"] for e in errors) + "\n"
     if skipped:
         table += "\n" + "".join(f"Note: {n}.\n" for n in skipped)
     atomic_write_text(out / "summary.md", table, overwrite=True)
-    written.update(curves=out / "curves.csv", summary_csv=out / "summary.csv", summary_md=out / "summary.md")
+    written.update(curves=out / "curves.csv", summary_csv=out / "summary.csv", summary_md=out / "summary.md",
+                   flown_csv=out / "flown.csv")
+    if any(has_flown(r) for r in runs):
+        written["cumulative_data"] = save_figure(figure_cumulative(runs, order), out / "cumulative_data.png",
+                                                 overwrite=True)
     for scenario, run in figures:
         tag = scenario_tag(scenario)
         written[f"fig1_{tag}"] = save_figure(figure_curves(curves, scenario), out / f"fig1_{tag}.png",

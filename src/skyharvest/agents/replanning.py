@@ -1,0 +1,110 @@
+"""In-flight replanning: a real flight that learns as it goes and replans from where it is.
+
+Every ``model.replan_every`` steps of a real flight, the in-flight learner (``learn.in_flight``) adds the
+measurements so far and returns the posterior-expected step data; the dynamic programme
+(``planner.value_table``) is solved on it and the UAV flies its action for the current position and
+battery. The DP's table covers every (position, battery), so replanning from mid-flight is reading it
+where the UAV is: the end point is reached with the battery exactly empty, whatever was learned. The
+very first flight starts from the prior (anchors known, the published urban channel ranges, unknown
+nodes anywhere off the buildings), not from a random path.
+
+The learner is a function of the measurement log: a resumed run replays the log into a fresh learner and
+flies the same in-flight schedule as the unbroken run.
+"""
+
+from __future__ import annotations
+
+import time
+from types import SimpleNamespace
+
+import numpy as np
+
+from ..planner import value_table
+from .context import RunContext
+
+IN_FLIGHT = ("default", "on", "off")  # model.in_flight: the method's default, or forced on / off
+
+
+def in_flight_on(ctx: RunContext, method_default: bool) -> bool:
+    v = ctx.cfg.model.in_flight
+    return method_default if v == "default" else v == "on"
+
+
+class Replanner:
+    """Flies real episodes with in-flight learning and replanning; ``update_seconds`` keeps the time of
+    every in-flight update (learning + DP) for the benchmarks (not part of the run's state)."""
+
+
+    def __init__(self, ctx: RunContext, log_of, world_of=lambda: None):
+        from ..learn.in_flight import InFlightConfig, InFlightLearner
+
+        self.ctx, self.log_of = ctx, log_of  # log_of(): the method's measurement log (it only grows)
+        self.world_of = world_of  # world_of(): the method's between-flight learned world (None before one)
+        m, w = ctx.cfg.model, ctx.world
+        self.config = InFlightConfig(m.in_flight_grid_m, m.in_flight_model_error_db, m.in_flight_tempering)
+        self._build = lambda: InFlightLearner(ctx.scenario, w.points_xy, w.point_index, w.valid,
+                                              _prior(ctx), self.config)
+        self.learner = None
+        self.update_seconds: list[float] = []  # in flight, between two steps
+        self.preflight_seconds: list[float] = []  # before take-off: the whole log, once per flight
+
+    def reset(self) -> None:
+        """Forget the sums (a restored run): the next flight replays the whole log."""
+        if self.learner is not None:
+            self.learner.reset()
+
+    def _learn(self) -> np.ndarray:
+        self.learner.add_log(self.log_of())
+        return self.learner.update()[0]
+
+    def _plan(self, step_data: np.ndarray, base) -> np.ndarray:
+        """The DP policy table (battery, position) of the step data, or with ``base`` = (world, step data at
+        take-off) of the base world's step data scaled by how much this flight changed each step's."""
+        if base is not None:
+            world, takeoff = base
+            eps = 1e-3 * float(takeoff.mean()) + 1e-12  # a step worth nothing at take-off: its change, bounded
+            step_data = world.step_data * (step_data + eps) / (takeoff + eps)
+        return value_table(SimpleNamespace(lattice=self.ctx.world.lattice, step_data=step_data), self.ctx.safety)[1]
+
+    def fly(self, on_step) -> list[int]:
+        """One real flight; ``on_step`` (which logs the measurements) runs before each replan. The learner
+        catches up with the log before take-off (a resumed run's fresh learner: the whole log, whose sums
+        do not depend on how it is cut), so a resumed run flies as the unbroken one."""
+        if self.learner is None:
+            self.learner = self._build()
+        every = self.ctx.cfg.model.replan_every
+        t0 = time.perf_counter()
+        at_takeoff = self._learn()
+        # With a between-flight learned world, the flight plans in it, corrected by what this flight's
+        # measurements change in the in-flight world (each step's data now over at take-off: a ratio, so a
+        # change of the whole channel's level favours no plan): after a flight the slower learner's world is
+        # the better one; the in-flight one tells what each step revealed.
+        world = self.world_of()
+        base = None if world is None else (world, at_takeoff)
+        state = {"policy": self._plan(at_takeoff, base), "steps": 0}
+        self.preflight_seconds.append(time.perf_counter() - t0)
+        env = self.ctx.real_env
+
+        def choose(obs) -> int:
+            p, b = env.state
+            return int(state["policy"][b, p])
+
+        def step(*args) -> None:
+            on_step(*args)
+            state["steps"] += 1
+            if not args[4] and state["steps"] % every == 0:  # args[4]: terminated
+                t = time.perf_counter()
+                state["policy"] = self._plan(self._learn(), base)
+                self.update_seconds.append(time.perf_counter() - t)
+
+        return self.ctx.fly_real(choose, step)
+
+
+def _prior(ctx: RunContext):
+    from ..learn.learner import learning_config_from_dict
+
+    return learning_config_from_dict(ctx.cfg.learning, ctx.seed).prior
+
+
+def update_ms(replanner: Replanner) -> np.ndarray:
+    return 1000.0 * np.asarray(replanner.update_seconds)
