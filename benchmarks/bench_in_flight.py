@@ -94,6 +94,34 @@ def summarise(runs: list[dict]) -> dict:
     return out
 
 
+def figure(result: dict, path: str) -> None:
+    """Median flown score per real flight (solid) and score after it (dashed), per group and method."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    groups = [g for g in ("paper", "raytraced", "suite") if any(r["group"] == g for r in result["runs"])]
+    fig, axes = plt.subplots(1, len(groups), figsize=(4.2 * len(groups), 3.4), sharey=True, squeeze=False)
+    titles = {"paper": "paper scenario", "raytraced": "ray-traced paper", "suite": "held-out suite"}
+    for ax, g in zip(axes[0], groups):
+        for i, m in enumerate(sorted({r["method"] for r in result["runs"] if r["group"] == g})):
+            rs = [r for r in result["runs"] if r["group"] == g and r["method"] == m]
+            e = np.arange(1, len(rs[0]["flown_score"]) + 1)
+            line, = ax.plot(e, np.median([r["flown_score"] for r in rs], axis=0), "-o", ms=3,
+                            label=f"{m} ({len(rs)} runs)")
+            ax.plot(e, np.median([r["score"] for r in rs], axis=0), "--", color=line.get_color(), lw=1)
+        ax.set_title(titles[g])
+        ax.set_xlabel("real flight")
+        ax.set_xticks(e)
+        ax.grid(alpha=0.3)
+    axes[0][0].set_ylabel("median score (solid: flown; dashed: after)")
+    axes[0][-1].legend(fontsize=7, loc="lower right")
+    fig.tight_layout()
+    harness.write_file(path, lambda tmp: fig.savefig(tmp, format="png", dpi=120), overwrite=True)
+    plt.close(fig)
+
+
 def main(argv=None) -> int:
     from joblib import Parallel, delayed
 
@@ -110,7 +138,14 @@ def main(argv=None) -> int:
     ap.add_argument("--timing-episodes", type=int, default=20)
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--out", default=str(harness.RESULTS / "in_flight.json"))
+    ap.add_argument("--figure", default=str(HERE.parent / "docs" / "figures" / "in-flight.png"))
+    ap.add_argument("--figure-only", action="store_true", help="redraw the figure from --out, run nothing")
     args = ap.parse_args(argv)
+    if args.figure_only:
+        import json
+
+        figure(json.loads(Path(args.out).read_text()), args.figure)
+        return 0
     methods = args.methods.split(",")
     tasks = [("paper", "paper", m, s) for m in methods for s in range(args.seeds)]
     if not args.no_raytraced:
@@ -140,6 +175,7 @@ def main(argv=None) -> int:
     out = {**harness.header("in_flight", argv), "targets": TARGETS, "flights": args.flights,
            "suite": args.suite, "summary": summarise(runs), "cost": cost, "runs": runs}
     harness.write_json(args.out, out, overwrite=True)
+    figure(out, args.figure)
     for k, v in out["summary"].items():
         print(f"{k}: first flight median {v['first_flight'].get('median', float('nan')):.3f}, cumulative median "
               f"{v['cumulative'].get('median', float('nan')):.3f}, to 95 % median {v['to95_median']}")
