@@ -140,6 +140,8 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=str(harness.RESULTS / "in_flight.json"))
     ap.add_argument("--figure", default=str(HERE.parent / "docs" / "figures" / "in-flight.png"))
     ap.add_argument("--figure-only", action="store_true", help="redraw the figure from --out, run nothing")
+    ap.add_argument("--keep-from", default=None,
+                    help="an earlier result file: its runs of (group, method) pairs not run now are kept")
     args = ap.parse_args(argv)
     if args.figure_only:
         import json
@@ -163,6 +165,12 @@ def main(argv=None) -> int:
     results = Parallel(n_jobs=args.jobs, backend="loky", verbose=5)(
         delayed(one_run)(sc, m, s, args.flights) for _, sc, m, s in tasks)
     runs = [{"group": g, **r} for (g, *_), r in zip(tasks, results)]
+    if args.keep_from:
+        import json
+
+        ran = {(r["group"], r["method"]) for r in runs}
+        kept = [r for r in json.loads(Path(args.keep_from).read_text())["runs"] if (r["group"], r["method"]) not in ran]
+        runs = kept + runs
     times = {m: [timing(m, args.timing_episodes) for _ in range(3)] for m in ("model-aided-mpc", "model-aided-dp")}
     mpc = times["model-aided-mpc"]
     upd = [u for t in mpc for u in t["update_ms"]]
@@ -173,7 +181,7 @@ def main(argv=None) -> int:
     med = cost["run_seconds_median"]
     cost["run_time_ratio"] = med["model-aided-mpc"] / med["model-aided-dp"]
     out = {**harness.header("in_flight", argv), "targets": TARGETS, "flights": args.flights,
-           "suite": args.suite, "summary": summarise(runs), "cost": cost, "runs": runs}
+           "suite": args.suite, "kept_from": args.keep_from, "summary": summarise(runs), "cost": cost, "runs": runs}
     harness.write_json(args.out, out, overwrite=True)
     figure(out, args.figure)
     for k, v in out["summary"].items():

@@ -193,7 +193,7 @@ def test_replanning_told_the_truth_flies_the_optimum(sc, monkeypatch, every):
 
 def test_after_a_flight_the_between_flight_world_is_planned_times_what_the_flight_changes(sc, monkeypatch):
     # catches: the ratio inverted, or the between-flight world ignored from the second flight on
-    ctx = _ctx(sc)
+    ctx = _ctx(sc, in_flight_later="ratio")
     truth = ctx.world.step_data
     rng = np.random.default_rng(0)
     takeoff = rng.random(truth.shape)
@@ -216,6 +216,24 @@ def test_after_a_flight_the_between_flight_world_is_planned_times_what_the_fligh
     rp.fly(lambda *s: executed.append(s[5]["action"]))
     value = sum(truth[p, a] for p, a in zip(_cells(ctx.world, executed), executed))
     assert value == pytest.approx(ctx.optimum, rel=1e-12) and len(seen) == len(executed)
+
+
+def test_after_a_flight_the_default_flies_the_between_flight_optimum(sc, monkeypatch):
+    # catches: in_flight_later read as "ratio" (the in-flight world, here wrong, would steer the flight)
+    ctx = _ctx(sc)
+    truth = ctx.world.step_data
+    rp = Replanner(ctx, lambda: MeasurementLog.for_scenario(sc), lambda: ctx.world)
+    rp.learner = _learner(sc)
+    rng = np.random.default_rng(1)
+    monkeypatch.setattr(rp.learner, "update", lambda: (rng.random(truth.shape), None))  # a wrong world moving
+    executed = []
+    rp.fly(lambda *s: executed.append(s[5]["action"]))
+    assert executed == optimal_plan(ctx.world, ctx.safety).actions
+    rp.ctx = _ctx(sc, in_flight_later="ratio")
+    rp.ctx.real_env, rp.ctx.world, rp.ctx.safety = ctx.real_env, ctx.world, ctx.safety
+    again = []
+    rp.fly(lambda *s: again.append(s[5]["action"]))
+    assert again != executed  # the wrong in-flight world does steer a "ratio" flight
 
 
 def _cells(world, actions):
@@ -284,6 +302,7 @@ def test_grid_is_coarsened_to_the_table_limit(sc, monkeypatch):
 
 @pytest.mark.parametrize("key, value, message", [
     ("in_flight", "sometimes", "model.in_flight: must be default, on or off"),
+    ("in_flight_later", "always", "model.in_flight_later: must be plan or ratio"),
     ("replan_every", 0, "model.replan_every"),
     ("in_flight_grid_m", 0.0, "model.in_flight_grid_m"),
     ("in_flight_model_error_db", -1.0, "model.in_flight_model_error_db"),

@@ -70,6 +70,7 @@ model.explore_channel_db -> test_model_exploration_switch_and_thresholds
 model.plan_samples -> test_model_plan_samples_zero_is_the_most_likely_world
 model.in_flight -> test_in_flight.py::test_in_flight_setting_switches_the_flight
 model.replan_every -> test_in_flight.py::test_replanning_told_the_truth_flies_the_optimum
+model.in_flight_later -> test_in_flight.py::test_after_a_flight_the_default_flies_the_between_flight_optimum
 model.in_flight_grid_m -> test_in_flight.py::test_in_flight_settings_reach_the_learner
 model.in_flight_model_error_db -> test_in_flight.py::test_in_flight_settings_reach_the_learner
 model.in_flight_tempering -> test_in_flight.py::test_in_flight_settings_reach_the_learner

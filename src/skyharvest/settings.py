@@ -94,6 +94,7 @@ class ModelAidedConfig:
     # averaged over the most likely world and this many posterior draws (0: the most likely world alone)
     in_flight: str = "default"  # learn and replan during real flights: default (on for model-aided-mpc only) | on | off
     replan_every: int = 1  # in flight: update the learned world and replan every this many steps
+    in_flight_later: str = "plan"  # once a between-flight world exists: fly its optimum (plan) | correct it in flight (ratio)
     in_flight_grid_m: float = 10.0  # in flight: step of the grid of candidate node positions (m)
     in_flight_model_error_db: float = 1.0  # in flight: added in quadrature to the learned shadowing (dB)
     in_flight_tempering: float = 1.0  # in flight: node likelihoods raised to 1 / this (>= 1; > 1 less confident)
@@ -144,6 +145,7 @@ class TrainConfig:
             (m.plan_samples >= 0, "model.plan_samples: must be >= 0"),
             (m.in_flight in ("default", "on", "off"), "model.in_flight: must be default, on or off"),
             (m.replan_every >= 1, "model.replan_every: must be >= 1"),
+            (m.in_flight_later in ("plan", "ratio"), "model.in_flight_later: must be plan or ratio"),
             (m.in_flight_grid_m > 0, "model.in_flight_grid_m: must be > 0"),
             (m.in_flight_model_error_db >= 0, "model.in_flight_model_error_db: must be >= 0"),
             (m.in_flight_tempering >= 1, "model.in_flight_tempering: must be >= 1"),

@@ -6,7 +6,8 @@ measurements so far and returns the posterior-expected step data; the dynamic pr
 battery. The DP's table covers every (position, battery), so replanning from mid-flight is reading it
 where the UAV is: the end point is reached with the battery exactly empty, whatever was learned. The
 very first flight starts from the prior (anchors known, the published urban channel ranges, unknown
-nodes anywhere off the buildings), not from a random path.
+nodes anywhere off the buildings), not from a random path. Once the method has a between-flight learned
+world, later flights fly its optimum (``model.in_flight_later``).
 
 The learner is a function of the measurement log: a resumed run replays the log into a fresh learner and
 flies the same in-flight schedule as the unbroken run.
@@ -72,18 +73,23 @@ class Replanner:
         do not depend on how it is cut), so a resumed run flies as the unbroken one."""
         if self.learner is None:
             self.learner = self._build()
-        every = self.ctx.cfg.model.replan_every
+        every, env = self.ctx.cfg.model.replan_every, self.ctx.real_env
         t0 = time.perf_counter()
-        at_takeoff = self._learn()
-        # With a between-flight learned world, the flight plans in it, corrected by what this flight's
-        # measurements change in the in-flight world (each step's data now over at take-off: a ratio, so a
-        # change of the whole channel's level favours no plan): after a flight the slower learner's world is
-        # the better one; the in-flight one tells what each step revealed.
         world = self.world_of()
+        at_takeoff = self._learn() if world is None or self.ctx.cfg.model.in_flight_later != "plan" else None
+        # Once there is a between-flight learned world (after a flight, or a prior campaign), the flight plans
+        # in it: with ``model.in_flight_later = "plan"`` (default) it flies that world's optimum, replanning
+        # nothing (measured: correcting it in flight flips near-ties of a confidently wrong in-flight world);
+        # with "ratio" that world's step data scaled by how much this flight changed each step's in the
+        # in-flight world (now over at take-off: a ratio, so a change of the whole channel's level favours
+        # no plan).
+        if at_takeoff is None:
+            policy = self._plan(world.step_data, None)
+            self.preflight_seconds.append(time.perf_counter() - t0)
+            return self.ctx.fly_real(lambda obs: int(policy[env.state[1], env.state[0]]), on_step)
         base = None if world is None else (world, at_takeoff)
         state = {"policy": self._plan(at_takeoff, base), "steps": 0}
         self.preflight_seconds.append(time.perf_counter() - t0)
-        env = self.ctx.real_env
 
         def choose(obs) -> int:
             p, b = env.state
@@ -105,6 +111,3 @@ def _prior(ctx: RunContext):
 
     return learning_config_from_dict(ctx.cfg.learning, ctx.seed).prior
 
-
-def update_ms(replanner: Replanner) -> np.ndarray:
-    return 1000.0 * np.asarray(replanner.update_seconds)
