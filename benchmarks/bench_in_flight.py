@@ -104,19 +104,23 @@ def figure(result: dict, path: str) -> None:
     groups = [g for g in ("paper", "raytraced", "suite") if any(r["group"] == g for r in result["runs"])]
     fig, axes = plt.subplots(1, len(groups), figsize=(4.2 * len(groups), 3.4), sharey=True, squeeze=False)
     titles = {"paper": "paper scenario", "raytraced": "ray-traced paper", "suite": "held-out suite"}
+    from skyharvest.agents import registry
+
     for ax, g in zip(axes[0], groups):
-        for i, m in enumerate(sorted({r["method"] for r in result["runs"] if r["group"] == g})):
+        for m in sorted({r["method"] for r in result["runs"] if r["group"] == g}):
             rs = [r for r in result["runs"] if r["group"] == g and r["method"] == m]
             e = np.arange(1, len(rs[0]["flown_score"]) + 1)
-            line, = ax.plot(e, np.median([r["flown_score"] for r in rs], axis=0), "-o", ms=3,
-                            label=f"{m} ({len(rs)} runs)")
-            ax.plot(e, np.median([r["score"] for r in rs], axis=0), "--", color=line.get_color(), lw=1)
+            name, _, extra = m.partition("@")
+            color = "tab:brown" if extra else registry.color(name)  # a method's colour in every panel
+            ax.plot(e, np.median([r["flown_score"] for r in rs], axis=0), "-o", ms=3, color=color,
+                    label=f"{m} ({len(rs)} runs)")
+            ax.plot(e, np.median([r["score"] for r in rs], axis=0), "--", color=color, lw=1)
+        ax.legend(fontsize=7, loc="lower right")
         ax.set_title(titles[g])
         ax.set_xlabel("real flight")
         ax.set_xticks(e)
         ax.grid(alpha=0.3)
     axes[0][0].set_ylabel("median score (solid: flown; dashed: after)")
-    axes[0][-1].legend(fontsize=7, loc="lower right")
     fig.tight_layout()
     harness.write_file(path, lambda tmp: fig.savefig(tmp, format="png", dpi=120), overwrite=True)
     plt.close(fig)
