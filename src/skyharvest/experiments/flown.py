@@ -136,7 +136,7 @@ def figure_cumulative(runs: list[dict], order: list[str]):
     ax.set_xlabel("real flights n")
     ax.set_ylabel("cumulative flown data / (n x optimum)")
     ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=7, loc="best")
+    ax.legend(fontsize=7, loc="lower right", framealpha=0.9)
     ax.set_title("What the real flights collected (median and IQR over seeds and scenarios)", fontsize=10)
     fig.tight_layout()
     return fig
