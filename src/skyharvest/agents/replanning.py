@@ -23,10 +23,8 @@ import numpy as np
 from ..planner import value_table
 from .context import RunContext
 
-IN_FLIGHT = ("default", "on", "off")  # model.in_flight: the method's default, or forced on / off
-
-
 def in_flight_on(ctx: RunContext, method_default: bool) -> bool:
+    """``model.in_flight``: "default" (the method's), "on" or "off"."""
     v = ctx.cfg.model.in_flight
     return method_default if v == "default" else v == "on"
 
@@ -34,7 +32,6 @@ def in_flight_on(ctx: RunContext, method_default: bool) -> bool:
 class Replanner:
     """Flies real episodes with in-flight learning and replanning; ``update_seconds`` keeps the time of
     every in-flight update (learning + DP) for the benchmarks (not part of the run's state)."""
-
 
     def __init__(self, ctx: RunContext, log_of, world_of=lambda: None):
         from ..learn.in_flight import InFlightConfig, InFlightLearner
@@ -76,19 +73,20 @@ class Replanner:
         every, env = self.ctx.cfg.model.replan_every, self.ctx.real_env
         t0 = time.perf_counter()
         world = self.world_of()
-        at_takeoff = self._learn() if world is None or self.ctx.cfg.model.in_flight_later != "plan" else None
         # Once there is a between-flight learned world (after a flight, or a prior campaign), the flight plans
         # in it: with ``model.in_flight_later = "plan"`` (default) it flies that world's optimum, replanning
         # nothing (measured: correcting it in flight flips near-ties of a confidently wrong in-flight world);
         # with "ratio" that world's step data scaled by how much this flight changed each step's in the
         # in-flight world (now over at take-off: a ratio, so a change of the whole channel's level favours
         # no plan).
-        if at_takeoff is None:
-            policy = self._plan(world.step_data, None)
-            self.preflight_seconds.append(time.perf_counter() - t0)
-            return self.ctx.fly_real(lambda obs: int(policy[env.state[1], env.state[0]]), on_step)
-        base = None if world is None else (world, at_takeoff)
-        state = {"policy": self._plan(at_takeoff, base), "steps": 0}
+        replan = world is None or self.ctx.cfg.model.in_flight_later == "ratio"
+        if replan:
+            at_takeoff = self._learn()
+            base = None if world is None else (world, at_takeoff)
+            policy = self._plan(at_takeoff, base)
+        else:
+            base, policy = None, self._plan(world.step_data, None)
+        state = {"policy": policy, "steps": 0}
         self.preflight_seconds.append(time.perf_counter() - t0)
 
         def choose(obs) -> int:
@@ -98,7 +96,7 @@ class Replanner:
         def step(*args) -> None:
             on_step(*args)
             state["steps"] += 1
-            if not args[4] and state["steps"] % every == 0:  # args[4]: terminated
+            if replan and not args[4] and state["steps"] % every == 0:  # args[4]: terminated
                 t = time.perf_counter()
                 state["policy"] = self._plan(self._learn(), base)
                 self.update_seconds.append(time.perf_counter() - t)

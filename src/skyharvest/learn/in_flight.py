@@ -120,10 +120,14 @@ class InFlightLearner:
         self.grid_m = step
         return cand
 
-    def _x(self, pts_xy: np.ndarray) -> np.ndarray:
-        """(C, n) x = log10 d - 2 from every candidate to each UAV point (3D distance)."""
-        d2 = ((self.cand[:, None, :] - pts_xy[None, :, :]) ** 2).sum(-1) + self.height**2
+    def _x_between(self, uav_xy: np.ndarray, node_xy: np.ndarray) -> np.ndarray:
+        """x = log10 d - 2 of the 3D distance between UAV and node ground positions (broadcast)."""
+        d2 = ((np.asarray(uav_xy) - np.asarray(node_xy)) ** 2).sum(-1) + self.height**2
         return 0.5 * np.log10(d2) - X0
+
+    def _x(self, pts_xy: np.ndarray) -> np.ndarray:
+        """(C, n) x from every candidate to each UAV point."""
+        return self._x_between(pts_xy[None, :, :], self.cand[:, None, :])
 
     def _los(self, pts_xy: np.ndarray) -> np.ndarray:
         """(C, n) LoS from every candidate to each UAV point, on the UAV's map."""
@@ -147,8 +151,7 @@ class InFlightLearner:
                                        np.full(len(self.anchors), float(self.scenario.node_height))])
         uav = np.column_stack([self.points_xy, np.full(len(self.points_xy), float(self.scenario.uav.altitude))])
         self._anchor_los = self.scenario.uav_los_index.los_matrix(uav, anchors_xyz)  # (U, Ka)
-        d2 = ((self.points_xy[:, None, :] - anchors_xyz[None, :, :2]) ** 2).sum(-1) + self.height**2
-        self._anchor_x = 0.5 * np.log10(d2) - X0  # (U, Ka)
+        self._anchor_x = self._x_between(self.points_xy[:, None, :], anchors_xyz[None, :, :2])  # (U, Ka)
 
     @staticmethod
     def _key(p) -> tuple[float, float]:
@@ -186,8 +189,7 @@ class InFlightLearner:
             xyz_u = np.column_stack([xy[a_rows], np.full(len(a_rows), float(self.scenario.uav.altitude))])
             xyz_n = np.column_stack([axyz, np.full(len(a_rows), float(self.scenario.node_height))])
             a_cls = self.scenario.uav_los_index.los(xyz_u, xyz_n).astype(np.int64)
-            d2 = ((xy[a_rows] - axyz) ** 2).sum(-1) + self.height**2
-            a_x = 0.5 * np.log10(d2) - X0
+            a_x = self._x_between(xy[a_rows], axyz)
             n_a = len(a_rows)
             _add_rows(self.anchor_stats, a_cls[None, :], a_x[None, :], np.arange(n_a, dtype=np.int64),
                       np.zeros(n_a, np.int64), gain[a_rows])
@@ -251,15 +253,16 @@ class InFlightLearner:
         return w / w.sum(axis=1, keepdims=True)
 
     # ---- the posterior-expected world ----------------------------------------------------------
+    def _expected_rate(self, line, cov, sigma, z, x) -> np.ndarray:
+        """Expected rate of links of class z at x, the gain's predictive spread (shadowing + the line's
+        uncertainty) included."""
+        mean = line[z, 0] + line[z, 1] * x
+        var = sigma[z] ** 2 + cov[z, 0, 0] + 2 * cov[z, 0, 1] * x + cov[z, 1, 1] * x * x
+        return expected_rate(mean, np.sqrt(var), self.scenario.radio)
+
     def rate_table(self, line, cov, sigma) -> np.ndarray:
-        """(2 * N_BINS,) expected rate per (class, log-distance bin), with the line's predictive spread."""
-        out = np.empty(2 * N_BINS)
-        x = self._x_bins
-        for z in (0, 1):
-            mean = line[z, 0] + line[z, 1] * x
-            var = sigma[z] ** 2 + cov[z, 0, 0] + 2 * cov[z, 0, 1] * x + cov[z, 1, 1] * x * x
-            out[z * N_BINS:(z + 1) * N_BINS] = expected_rate(mean, np.sqrt(var), self.scenario.radio)
-        return out
+        """(2 * N_BINS,) expected rate per (class, log-distance bin)."""
+        return np.concatenate([self._expected_rate(line, cov, sigma, z, self._x_bins) for z in (0, 1)])
 
     def update(self):
         """The posterior-expected step data (P, 5) of the current sums, and each node's posterior."""
@@ -268,11 +271,7 @@ class InFlightLearner:
         table = self.rate_table(line, cov, sigma)
         per_point = np.zeros(len(self.points_xy))
         for i in range(len(self.anchors)):  # anchors at their known positions
-            z = self._anchor_los[:, i].astype(int)
-            x = self._anchor_x[:, i]
-            mean = line[z, 0] + line[z, 1] * x
-            var = sigma[z] ** 2 + cov[z, 0, 0] + 2 * cov[z, 0, 1] * x + cov[z, 1, 1] * x * x
-            per_point += expected_rate(mean, np.sqrt(var), self.scenario.radio)
+            per_point += self._expected_rate(line, cov, sigma, self._anchor_los[:, i].astype(int), self._anchor_x[:, i])
         if len(self.unknown):
             support = np.flatnonzero(post.max(axis=0) > 1e-9)
             rates = table.astype(np.float32)[self._table_index[support]]  # (n, U)
@@ -280,9 +279,3 @@ class InFlightLearner:
         per_point /= self.n_nodes
         step = per_point[self.point_index].mean(axis=2)
         return np.where(self.valid, step, 0.0), post
-
-    def estimates(self, post: np.ndarray) -> np.ndarray:
-        """(K, 2) anchors as known, unknown nodes at their posterior's most likely candidate."""
-        est = np.asarray(self.scenario.nodes_xy, dtype=float).copy()
-        est[self.unknown] = self.cand[post.argmax(axis=1)]
-        return est
