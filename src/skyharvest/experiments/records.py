@@ -169,18 +169,14 @@ def check_run_summary(d, path) -> dict:
     c.number(d["optimum"], "optimum", 1e-300, MAX_DATA)
     c.number(d["seconds"], "seconds", 0.0, MAX_SECONDS)
     curve = c.array(d["curve"], "curve", limits.MAX_ITERATIONS, 1)
+    flown = isinstance(curve[0], dict) and any(k in curve[0] for k in FLOWN_KEYS)
     for i, e in enumerate(curve):
         f = f"curve[{i}]"
         c.obj(e, f, ("real_episodes", "score", "expected_data", "actions"))
         if c.integer(e["real_episodes"], f"{f}.real_episodes", 1, limits.MAX_ITERATIONS) != i + 1:
             c.fail(f"{f}.real_episodes", f"must be {i + 1} (episodes 1, 2, ... in order)", e["real_episodes"])
-        c.number(e["score"], f"{f}.score", 0.0, MAX_SCORE)
-        c.number(e["expected_data"], f"{f}.expected_data", 0.0, MAX_DATA)
-        if abs(e["expected_data"] - e["score"] * d["optimum"]) > 1e-6 * max(1.0, d["optimum"]):
-            c.fail(f"{f}.expected_data", "must be score x optimum", e["expected_data"])
-        for j, a in enumerate(c.array(e["actions"], f"{f}.actions", MAX_STEPS)):
-            c.integer(a, f"{f}.actions[{j}]", 0, 4)
-        _check_flown(c, e, f, d["optimum"], any(k in curve[0] for k in FLOWN_KEYS))
+        _check_flight(c, e, f, d["optimum"], "", min_steps=0)  # the greedy flight after the episode
+        _check_flown(c, e, f, d["optimum"], flown)
         c.distances(e.get("localization_error_m"), f"{f}.localization_error_m")
     to95 = real_episodes_to([e["score"] for e in curve], 0.95)
     if d["real_episodes_to_95"] != to95 or isinstance(d["real_episodes_to_95"], bool):
@@ -208,12 +204,17 @@ def _check_flown(c: _Check, e: dict, f: str, optimum: float, stored: bool) -> No
     for k in FLOWN_KEYS:
         if k not in e:
             c.fail(f"{f}.{k}", "missing", show=False)
-    for j, a in enumerate(c.array(e["flown_actions"], f"{f}.flown_actions", MAX_STEPS, 1)):
-        c.integer(a, f"{f}.flown_actions[{j}]", 0, 4)
-    c.number(e["flown_score"], f"{f}.flown_score", 0.0, MAX_SCORE)
-    c.number(e["flown_expected_data"], f"{f}.flown_expected_data", 0.0, MAX_DATA)
-    if abs(e["flown_expected_data"] - e["flown_score"] * optimum) > 1e-6 * max(1.0, optimum):
-        c.fail(f"{f}.flown_expected_data", "must be flown_score x optimum", e["flown_expected_data"])
+    _check_flight(c, e, f, optimum, "flown_", min_steps=1)
+
+
+def _check_flight(c: _Check, e: dict, f: str, optimum: float, prefix: str, min_steps: int) -> None:
+    """``{prefix}actions`` (actions 0..4), ``{prefix}score`` and ``{prefix}expected_data`` = score x optimum."""
+    for j, a in enumerate(c.array(e[f"{prefix}actions"], f"{f}.{prefix}actions", MAX_STEPS, min_steps)):
+        c.integer(a, f"{f}.{prefix}actions[{j}]", 0, 4)
+    c.number(e[f"{prefix}score"], f"{f}.{prefix}score", 0.0, MAX_SCORE)
+    c.number(e[f"{prefix}expected_data"], f"{f}.{prefix}expected_data", 0.0, MAX_DATA)
+    if abs(e[f"{prefix}expected_data"] - e[f"{prefix}score"] * optimum) > 1e-6 * max(1.0, optimum):
+        c.fail(f"{f}.{prefix}expected_data", f"must be {prefix}score x optimum", e[f"{prefix}expected_data"])
 
 
 def _check_figure(c: _Check, f, est) -> None:
