@@ -5,6 +5,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from skyharvest import gain_cache
 from skyharvest.scenario import load_scenario, scenario_from_dict
 
 
@@ -148,3 +149,13 @@ def tiny():
 @pytest.fixture
 def rng():
     return np.random.default_rng(12345)
+
+
+@pytest.fixture
+def private_cache(tmp_path, monkeypatch):
+    """A ray-tracing cache of the test's own (its folder is yielded), enabled, with no in-process copies."""
+    monkeypatch.setenv(gain_cache.ENV_DIR, str(tmp_path / "cache"))
+    monkeypatch.setenv(gain_cache.ENV_DISABLE, "0")  # recorded, so a --no-cache run is undone afterwards
+    gain_cache.forget_memory()
+    yield tmp_path / "cache"
+    gain_cache.forget_memory()

@@ -15,7 +15,6 @@ import math
 import numpy as np
 import pytest
 
-from skyharvest import gain_cache
 from skyharvest.agents.map_obs import MapObservation, map_layers
 from skyharvest.city import City
 from skyharvest.city_mesh import city_mesh, ground_mesh
@@ -323,13 +322,6 @@ def test_gain_table_reads_ground_distance_in_metres():
 
 
 # ---- ray tracing through Sionna: where the wall reflection lands ----------------------------------------
-@pytest.fixture
-def private_cache(tmp_path, monkeypatch):
-    monkeypatch.setenv(gain_cache.ENV_DIR, str(tmp_path / "cache"))
-    monkeypatch.delenv(gain_cache.ENV_DISABLE, raising=False)
-    gain_cache.forget_memory()
-    yield
-    gain_cache.forget_memory()
 
 
 def _lit(px, py):

@@ -17,13 +17,7 @@ from skyharvest.cli import main
 from skyharvest.scenario import scenario_from_dict
 
 
-@pytest.fixture(autouse=True)
-def private_cache(tmp_path, monkeypatch):
-    monkeypatch.setenv(gain_cache.ENV_DIR, str(tmp_path / "cache"))
-    monkeypatch.setenv(gain_cache.ENV_DISABLE, "0")  # recorded, so a --no-cache run is undone afterwards
-    gain_cache.forget_memory()
-    yield
-    gain_cache.forget_memory()
+pytestmark = pytest.mark.usefixtures("private_cache")  # conftest.py: every test its own cache
 
 
 @pytest.fixture

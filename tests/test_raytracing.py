@@ -23,13 +23,7 @@ EPS0 = 8.8541878128e-12
 MEDIUM_DRY_GROUND = (15.0, -0.1, 0.035, 1.63)
 
 
-@pytest.fixture(autouse=True)
-def private_cache(tmp_path, monkeypatch):
-    monkeypatch.setenv(gain_cache.ENV_DIR, str(tmp_path / "cache"))
-    monkeypatch.delenv(gain_cache.ENV_DISABLE, raising=False)
-    gain_cache.forget_memory()
-    yield
-    gain_cache.forget_memory()
+pytestmark = pytest.mark.usefixtures("private_cache")  # conftest.py: every test its own cache
 
 
 def rt_scenario(buildings=(), raytracing=None, nodes=((30.0, 40.0), (90.0, 10.0)), altitude=30.0, step=25.0,

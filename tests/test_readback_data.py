@@ -394,12 +394,8 @@ def test_special_files_as_campaign(paper, tmp_path, capsys):
 
 # ---- ray-tracing cache entries ------------------------------------------------------------------------------
 @pytest.fixture
-def cache(tmp_path, monkeypatch):
-    monkeypatch.setenv(gain_cache.ENV_DIR, str(tmp_path / "cache"))
-    monkeypatch.setenv(gain_cache.ENV_DISABLE, "0")
-    gain_cache.forget_memory()
-    yield tmp_path / "cache"
-    gain_cache.forget_memory()
+def cache(private_cache):
+    return private_cache  # conftest.py: the test's own cache folder
 
 
 KEY = {"node": [10.0, 20.0, 1.5], "grid": [5, 7]}
