@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from skyharvest import mdp
 from skyharvest.geometry import los_reference
 
 MOVES = {0: (0, 0), 1: (1, 0), 2: (-1, 0), 3: (0, 1), 4: (0, -1)}
@@ -109,3 +110,43 @@ def trajectory_value(scenario, actions, allow_override: bool = False) -> float:
         xy, b = move(scenario, xy, a_exec), b - (1 if a_exec == 0 else 2)
     assert b == 0 and np.allclose(xy, scenario.uav.end), "the episode must end at v_F with an empty battery"
     return total
+
+
+# ---- fleets (docs/model.md section 15) ----------------------------------------------------------------
+def best_response_reference(fleet, u: int, others: np.ndarray, occupied: np.ndarray | None = None):
+    """``fleet_response.best_response`` in numpy, vectorised over (b, p): its slow reference (same values to
+    rounding, same ties)."""
+    lat, s, B = fleet.worlds[u].lattice, fleet.safeties[u], int(fleet.battery_half[u])
+    P, K = lat.n, fleet.n_nodes
+    R = fleet.rates[u]  # (P, 5, K)
+    T = B  # a flight of B half units takes at most B steps
+    nbr = lat.neighbor
+    cells = fleet.cell_of[u]
+    V_next = np.full((B + 1, P), -np.inf)  # V at t = T: only "done at the end"
+    V_next[0, lat.end_index] = 0.0
+    policy = np.zeros((T, B + 1, P), dtype=np.int8)
+    bs = np.arange(B + 1)
+    for t in range(T - 1, -1, -1):
+        m = others[t] if t < len(others) else np.zeros(K)
+        gain = np.maximum(R - m, 0.0).sum(axis=2) / K if m.any() else fleet.solo_step[u]  # (P, 5)
+        q = np.full((B + 1, P, mdp.N_ACTIONS), -np.inf)
+        for a in range(mdp.N_ACTIONS):
+            c = int(mdp.COST_HALF[a])
+            nb = bs - c  # (B+1,)
+            ok_b = nb >= 0
+            nxt = nbr[:, a]  # (P,)
+            ok = s.safe[:, :, a].T & ok_b[:, None] & (nxt >= 0)[None, :]  # (B+1, P)
+            if occupied is not None and t + 1 < len(occupied):
+                blocked = occupied[t + 1][cells[np.maximum(nxt, 0)]] & (nxt >= 0)  # (P,)
+                ok &= ~(blocked[None, :] & (nb > 0)[:, None])
+            val = V_next[np.clip(nb, 0, B)[:, None], np.maximum(nxt, 0)[None, :]] + gain[:, a][None, :]
+            q[..., a] = np.where(ok, val, -np.inf)
+        pol = np.argmax(q, axis=2)
+        V = np.take_along_axis(q, pol[..., None], axis=2)[..., 0]
+        V[0] = -np.inf
+        V[0, lat.end_index] = 0.0  # done: battery 0 at the end
+        policy[t] = pol
+        V_next = V
+    from skyharvest.fleet_response import _walk
+
+    return _walk(fleet, u, V_next, policy)

@@ -89,7 +89,7 @@ def recording(monkeypatch):
     return RecordingEnv.made
 
 
-@pytest.mark.parametrize("method", registry.names())
+@pytest.mark.parametrize("method", [s.name for s in registry.specs() if not s.fleet])
 def test_flown_is_what_the_env_executed_and_its_true_value(sc, recording, method):
     """Every method (any real flight goes through RunContext.fly_real): flown_actions are the actions the real
     environment executed in that episode, and their value is the hand-walked sum over the lattice."""

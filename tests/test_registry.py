@@ -61,8 +61,10 @@ def toy():
 
 def test_builtin_methods_in_report_order():
     assert registry.names() == ("model-aided", "model-aided-dp", "model-aided-mpc", "map-dqn", "map-dqn-mlp", "dqn",
-                                "dqn-raw")
-    assert [s.name for s in registry.specs() if s.learns_world] == ["model-aided", "model-aided-dp", "model-aided-mpc"]
+                                "dqn-raw", "fleet-model-aided-dp", "fleet-model-aided-dqn", "fleet-iql")
+    assert [s.name for s in registry.specs() if s.learns_world] == ["model-aided", "model-aided-dp", "model-aided-mpc",
+                                                                     "fleet-model-aided-dp", "fleet-model-aided-dqn"]
+    assert [s.name for s in registry.specs() if s.fleet] == ["fleet-model-aided-dp", "fleet-model-aided-dqn", "fleet-iql"]
     assert registry.label("dqn-raw") == "standard DQN, raw state (paper's baseline)"
     assert registry.color("model-aided") == "tab:red"
     assert registry.label("gone") == "gone" and registry.color("gone") is None  # a run of a removed method
@@ -124,5 +126,6 @@ def test_methods_list_prints_as_the_live_names(toy):
     """`METHODS` shows as the tuple of the names registered now (a toy registered after import included), as in
     a message or a debugger."""
     # catches: registry.py _Names.__repr__ `return repr(names())` -> `return None` (repr raises TypeError)
-    want = "('model-aided', 'model-aided-dp', 'model-aided-mpc', 'map-dqn', 'map-dqn-mlp', 'dqn', 'dqn-raw', 'toy')"
+    want = ("('model-aided', 'model-aided-dp', 'model-aided-mpc', 'map-dqn', 'map-dqn-mlp', 'dqn', 'dqn-raw', "
+            "'fleet-model-aided-dp', 'fleet-model-aided-dqn', 'fleet-iql', 'toy')")
     assert repr(registry.METHODS) == want and f"{registry.METHODS}" == want

@@ -10,7 +10,10 @@ import numpy as np
 import pytest
 
 from skyharvest.settings import TrainConfig
-from skyharvest.agents.train import METHODS, RunContext, StandardDQN, train
+from skyharvest.agents import registry
+from skyharvest.agents.train import RunContext, StandardDQN, train
+
+METHODS = [s.name for s in registry.specs() if not s.fleet]  # one-UAV methods (fleets: test_fleet_train.py)
 from skyharvest.planner import optimal_plan
 from skyharvest.scenario import load_scenario
 

@@ -190,6 +190,25 @@ def world_figure(world, trajectory=None, estimates=None, title: str | None = Non
     return fig
 
 
+FLEET_COLORS = ("tab:green", "tab:orange", "tab:purple", "tab:brown", "tab:pink", "tab:olive", "tab:cyan", "tab:red")
+
+
+def fleet_figure(fleet, trajectories, estimates=None, title: str | None = None, true_nodes=None):
+    """The city, the nodes and each UAV's trajectory in its own colour (docs/model.md section 15)."""
+    world = fleet.worlds[0]
+    fig, ax = plt.subplots(figsize=(6.5, 8))
+    draw_city(ax, world.city)
+    draw_nodes(ax, world.nodes_xy if true_nodes is None else true_nodes, world.known, estimates)
+    for u, traj in enumerate(trajectories):
+        w = fleet.worlds[u]
+        draw_trajectory(ax, traj, label=f"UAV {u} ({w.altitude:g} m)", color=FLEET_COLORS[u % len(FLEET_COLORS)])
+    ax.set_title(title or "fleet")
+    ax.legend(loc="upper right", fontsize=8, framealpha=0.9)
+    fig.tight_layout()
+    place_hover_labels(ax)
+    return fig
+
+
 def save_figure(fig, path: str | Path, *, overwrite: bool = False, dpi: int = 130) -> Path:
     """Write a PNG atomically; an existing file is kept unless ``overwrite``."""
     try:

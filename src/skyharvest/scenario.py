@@ -27,7 +27,8 @@ from .scenario_spec import (CHANNEL_MODELS, ChannelSpec, CitySpec, GeneratorSpec
                             RayTracingSpec, SafetySpec, ScenarioSpec, SegmentSpec, ShadowingSpec, UavSpec,
                             _first_error, size_problem)
 
-BUILTIN_SCENARIOS = ("paper", "paper-raytraced", "one-anchor-nlos", "wide-tall-anchor", "round-trip", "long-mission")
+BUILTIN_SCENARIOS = ("paper", "paper-raytraced", "one-anchor-nlos", "wide-tall-anchor", "round-trip", "long-mission",
+                     "fleet-paper", "fleet-city")
 
 
 @dataclass(frozen=True, eq=False)
@@ -40,7 +41,33 @@ class Scenario:
 
     @property
     def uav(self) -> UavSpec:
-        return self.spec.uav
+        """The UAV ([uav]), or the first of a fleet ([[uavs]]): its lattice is the fleet's."""
+        return self.spec.uav_list[0]
+
+    @property
+    def uavs(self) -> list[UavSpec]:
+        return self.spec.uav_list
+
+    @property
+    def data_caps(self) -> np.ndarray:
+        """What each node holds (inf: unlimited), docs/model.md section 15."""
+        return np.array([np.inf if n.data is None else n.data for n in self.spec.nodes], dtype=float)
+
+    @property
+    def is_fleet(self) -> bool:
+        """Whether the fleet model is needed: several UAVs, or a node with finite data. A one-entry [[uavs]]
+        without caps is exactly a [uav] scenario."""
+        return len(self.uavs) > 1 or bool(np.isfinite(self.data_caps).any())
+
+    def for_uav(self, u: int) -> "Scenario":
+        """The scenario seen by UAV ``u`` alone (its [uav]; same city, channel and nodes, caps dropped): what
+        its world, safety controller, measurement log and learner are built from."""
+        spec = self.spec.model_copy(update={"uav": self.uavs[u], "uavs": None})
+        out = Scenario(spec, self.city, f"{self.source} (uav {u})")
+        # the city's LoS indexes and the UAV's map are the fleet's, not rebuilt (or redrawn) per UAV
+        for key in ("los_index", "uav_city", "uav_los_index"):
+            out.__dict__[key] = getattr(self, key)
+        return out
 
     @property
     def nodes_xy(self) -> np.ndarray:
@@ -208,20 +235,21 @@ def _check_against_city(spec: ScenarioSpec, city: City, origin: str) -> None:
     def fail(msg: str):
         raise ScenarioError(f"{origin}: {msg}")
 
-    u = spec.uav
     lx, ly = city.size
     problem = size_problem(spec, (lx, ly))  # lattice, planning and link tables, radio map: before any is built
     if problem:
         fail(problem)
-    for key in ("start", "end"):
-        x, y = getattr(u, key)
-        if not bool(city.inside_map(np.array([x, y]))[0]):
-            fail(f"uav.{key}: {[x, y]} is outside the map [0, {lx:g}] x [0, {ly:g}]")
-    if u.altitude <= city.max_height:
-        fail(f"uav.altitude: {u.altitude:g} m is not above the tallest building ({city.max_height:g} m)")
     h = spec.channel.node_height
-    if h >= u.altitude:
-        fail(f"channel.node_height: {h:g} m must be below the UAV altitude ({u.altitude:g} m)")
+    for i, u in enumerate(spec.uav_list):
+        name = f"uavs[{i}]" if spec.uavs else "uav"
+        for key in ("start", "end"):
+            x, y = getattr(u, key)
+            if not bool(city.inside_map(np.array([x, y]))[0]):
+                fail(f"{name}.{key}: {[x, y]} is outside the map [0, {lx:g}] x [0, {ly:g}]")
+        if u.altitude <= city.max_height:
+            fail(f"{name}.altitude: {u.altitude:g} m is not above the tallest building ({city.max_height:g} m)")
+        if h >= u.altitude:
+            fail(f"channel.node_height: {h:g} m must be below the UAV altitude ({u.altitude:g} m)")
     for i, n in enumerate(spec.nodes):
         xy = np.array(n.position)
         if not bool(city.inside_map(xy)[0]):

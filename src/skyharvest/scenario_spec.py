@@ -15,9 +15,10 @@ from typing import Annotated, Literal, Union
 from pydantic import (BaseModel, ConfigDict, Discriminator, Field, Tag, ValidationError, field_validator,
                       model_validator)
 
+from .scenario_size import size_problem  # noqa: F401 (re-exported: scenario.py, the suite)
 from .limits import (MAX_ABS_DB, MAX_BATTERY_STEPS, MAX_BUILDING_HEIGHT_M, MAX_BUILDINGS, MAX_CELLS, MAX_CITY_EXTENT_M, MAX_COORDINATE_M,
                      MAX_LATTICE_CELLS, MAX_NODES, MAX_PLAN_STATES, MAX_SAMPLE_LINKS, MAX_SAMPLES_PER_STEP,
-                     MAX_SIGMA_DB, MIN_LENGTH_M)
+                     MAX_SIGMA_DB, MAX_UAVS, MIN_LENGTH_M)
 
 CHANNEL_MODELS = ("segmented", "raytraced")
 
@@ -227,6 +228,9 @@ class NodeSpec(_Strict):
     position: Pair
     known: bool = False
     name: str | None = None
+    # what the node holds, in the units of collected data (bits/s/Hz x steps); absent: unlimited. Fleet model
+    # (docs/model.md section 15): the cap applies to what all UAVs together collect from the node.
+    data: float | None = Field(None, gt=0, le=MAX_COORDINATE_M)
 
 
 class SafetySpec(_Strict):
@@ -235,12 +239,51 @@ class SafetySpec(_Strict):
 
 class ScenarioSpec(_Strict):
     city: CitySpec
-    uav: UavSpec
+    uav: UavSpec | None = None  # exactly one of [uav] and [[uavs]] (a fleet, docs/model.md section 15)
+    uavs: Annotated[list[UavSpec], Field(min_length=1, max_length=MAX_UAVS)] | None = None
     channel: Annotated[Union[Annotated[ChannelSpec, Tag("segmented")],
                              Annotated[RayTracedChannelSpec, Tag("raytraced")]], Discriminator(_channel_model)]
     nodes: Annotated[list[NodeSpec], Field(min_length=1, max_length=MAX_NODES)]
     safety: SafetySpec = SafetySpec()
     map_errors: MapErrorsSpec | None = None
+
+    @model_validator(mode="before")
+    @classmethod
+    def _one_uav_form(cls, data):
+        if isinstance(data, dict):
+            if "uav" in data and "uavs" in data:
+                raise ValueError("uavs: give either [uav] or [[uavs]], not both")
+        return data
+
+    @property
+    def uav_list(self) -> list[UavSpec]:
+        """Every UAV: the one of [uav], or those of [[uavs]] in order."""
+        return [self.uav] if self.uav is not None else list(self.uavs)
+
+    @model_validator(mode="after")
+    def _fleet_shares_lattice(self):
+        if self.uav is None and self.uavs is None:
+            raise ValueError("uav: missing key (or [[uavs]] for a fleet)")
+        if not self.uavs:
+            return self
+        first = self.uavs[0]
+        for i, u in enumerate(self.uavs[1:], start=1):
+            for key in ("step", "samples_per_step"):
+                if getattr(u, key) != getattr(first, key):
+                    raise ValueError(f"uavs[{i}].{key}: must equal uavs[0].{key} ({getattr(first, key):g}) "
+                                     f"(got {getattr(u, key):g})")
+            for key in ("start", "end"):
+                k = [(v - s) / first.step for v, s in zip(getattr(u, key), first.start)]
+                if any(abs(x - round(x)) > 1e-9 for x in k):
+                    raise ValueError(f"uavs[{i}].{key}: {getattr(u, key)} is not on the lattice of uavs[0] "
+                                     f"(start {first.start}, step {first.step:g})")
+        for i, u in enumerate(self.uavs):
+            for j in range(i):
+                o = self.uavs[j]
+                if u.altitude == o.altitude and all(abs(a - b) <= 1e-9 for a, b in zip(u.start, o.start)):
+                    raise ValueError(f"uavs[{i}].start: {u.start} is the start of uavs[{j}] at the same altitude "
+                                     f"({u.altitude:g} m): two UAVs may not share a cell")
+        return self
 
     @model_validator(mode="before")
     @classmethod
@@ -264,37 +307,6 @@ class ScenarioSpec(_Strict):
             if problem:
                 raise ValueError(problem)
         return self
-
-
-def size_problem(spec: ScenarioSpec, size: tuple[float, float]) -> str | None:
-    """What the scenario would allocate over a city of ``size`` metres, against the limits: "key: reason",
-    or None. Upper bounds computed from the numbers alone, before any table is built."""
-    u, (lx, ly) = spec.uav, size
-    if max(lx, ly) > MAX_CITY_EXTENT_M:
-        return f"city: a {lx:g} x {ly:g} m map is over the limit of {MAX_CITY_EXTENT_M:g} m a side"
-    positions = (math.floor(lx / u.step) + 1) * (math.floor(ly / u.step) + 1)
-    if positions > MAX_LATTICE_CELLS:
-        return (f"uav.step: {u.step:g} m over the {lx:g} x {ly:g} m map gives {positions:,} lattice positions "
-                f"(at most {MAX_LATTICE_CELLS:,})")
-    states = positions * (round(2 * u.battery) + 1)
-    if states > MAX_PLAN_STATES:
-        return (f"uav.battery: {u.battery:g} over {positions:,} lattice positions gives {states:,} planning states "
-                f"(at most {MAX_PLAN_STATES:,})")
-    links = positions * (2 * u.samples_per_step - 1) * len(spec.nodes)
-    if links > MAX_SAMPLE_LINKS:
-        return (f"uav.samples_per_step: {u.samples_per_step} samples per step to {len(spec.nodes)} nodes over "
-                f"{positions:,} lattice positions give about {links:,} links (at most {MAX_SAMPLE_LINKS:,})")
-    if spec.channel.model == "raytraced":
-        from .raytracing import margin_cells
-
-        rt = spec.channel.raytracing
-        cell = rt.cell(u)
-        margin = 2 * margin_cells(rt.smoothing_m, cell) + 2
-        cells = (lx / cell + margin) * (ly / cell + margin)
-        if cells > MAX_CELLS:
-            return (f"channel.raytracing.cell_size: {cell:g} m gives about {cells:,.0f} radio-map cells per node "
-                    f"over the map (at most {MAX_CELLS:,})")
-    return None
 
 
 def _format_loc(loc: tuple) -> str:

@@ -23,6 +23,7 @@ from .._io import atomic_write, check_regular_file
 from ..errors import SkyharvestError
 
 CHECKPOINT = "checkpoint.pt"
+RESULT = "result.json"  # a finished run's result, beside its checkpoint
 CHECKPOINT_FORMAT = "skyharvest-run-checkpoint"
 CHECKPOINT_VERSION = 2  # 1: pickled numpy objects, read with weights_only=False (refused)
 _ARRAY = "__ndarray__"
@@ -39,6 +40,17 @@ def save_checkpoint(path: Path, runner, ctx, result, e: int, total: int) -> None
     }
     data = to_data(state)
     atomic_write(path, lambda p: torch.save(data, p), overwrite=True)
+
+
+def check_out_dir(out: Path, resume: bool) -> None:
+    """A run directory to write into: refused if it holds a finished run, or a checkpoint not resumed."""
+    if (out / RESULT).exists() and not resume:
+        raise SkyharvestError(f"`out` {out}: holds a finished run ({RESULT}); choose another `out`")
+    if (out / CHECKPOINT).exists() and not resume:
+        raise SkyharvestError(f"`out` {out}: holds a checkpoint; pass `resume=True` to continue it")
+    if out.exists() and not out.is_dir():
+        raise SkyharvestError(f"`out` {out}: is not a directory")
+    out.mkdir(parents=True, exist_ok=True)
 
 
 def read_checkpoint(path) -> dict:

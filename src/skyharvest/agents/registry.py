@@ -26,6 +26,7 @@ class MethodSpec:
     color: str | None  # its matplotlib colour in the report's figures (None: the next default one)
     learns_world: bool  # it keeps a measurement log and learns a world (``--measurements`` is for these)
     build: Callable[[RunContext], Method]
+    fleet: bool = False  # a method for fleets ([[uavs]], docs/model.md section 15): built on a FleetRunContext
 
 
 _SPECS: dict[str, MethodSpec] = {}
@@ -119,6 +120,13 @@ for _s in (
                _lazy(".baselines:StandardDQN")),
     MethodSpec("dqn-raw", "standard DQN, raw state (paper's baseline)", "tab:cyan", False,
                _lazy(".baselines:StandardDQN", encoding="raw")),
+    # fleets (docs/model.md section 15)
+    MethodSpec("fleet-model-aided-dp", "fleet: model-aided planning (best joint plan on the learned world)",
+               "tab:purple", True, _lazy(".fleet_train:FleetModelAidedPlanning"), fleet=True),
+    MethodSpec("fleet-model-aided-dqn", "fleet: model-aided multi-agent DQN (shared parameters, learned world)",
+               "tab:red", True, _lazy(".fleet_dqn:FleetModelAidedDQN"), fleet=True),
+    MethodSpec("fleet-iql", "fleet: independent DQN per UAV, real episodes only (the peers' IQL)", "tab:blue",
+               False, _lazy(".fleet_dqn:FleetIQL"), fleet=True),
 ):
     register(_s)
 del _s

@@ -19,7 +19,7 @@ import torch
 
 from .._io import atomic_write_json
 from ..errors import SkyharvestError
-from .checkpoint import CHECKPOINT, load_checkpoint, save_checkpoint
+from .checkpoint import CHECKPOINT, RESULT, check_out_dir as _check_out_dir, load_checkpoint, save_checkpoint  # noqa: F401
 from ..settings import TrainConfig
 from ..limits import MAX_ITERATIONS
 from .evaluate import evaluate_actions, evaluate_flown, real_episodes_to
@@ -28,9 +28,6 @@ from .baselines import StandardDQN  # noqa: F401 (re-exported)
 from .context import Method, RunContext
 from .registry import METHODS, make_method  # noqa: F401 (re-exported)
 from .tracking import RunTracker
-
-RESULT = "result.json"
-
 
 @dataclass
 class RunResult:
@@ -88,6 +85,16 @@ def train(scenario, method: str, seed: int, real_episodes: int, cfg: TrainConfig
             pass
     if isinstance(real_episodes, bool) or not isinstance(real_episodes, int) or not 1 <= real_episodes <= MAX_ITERATIONS:
         raise SkyharvestError(f"`real_episodes` must be a whole number 1..{MAX_ITERATIONS:,} (got {real_episodes!r:.40})")
+    if spec.fleet != scenario.is_fleet:
+        raise SkyharvestError(_fleet_mismatch(spec, scenario))
+    if spec.fleet:
+        if measurements is not None:
+            raise SkyharvestError("`measurements`: fleet methods do not read a prior campaign")
+        if tensorboard:
+            raise SkyharvestError("`tensorboard`: not written by fleet runs")
+        from .fleet_train import train_fleet
+
+        return train_fleet(scenario, method, seed, real_episodes, cfg, out, resume, progress, stop_after)
     prior = _prior_log(measurements, scenario, spec)
     out = Path(out) if out is not None else None
     ckpt_path = out / CHECKPOINT if out else None
@@ -139,6 +146,14 @@ def train(scenario, method: str, seed: int, real_episodes: int, cfg: TrainConfig
     return result
 
 
+def _fleet_mismatch(spec, scenario) -> str:
+    if scenario.is_fleet:
+        why = f"{len(scenario.uavs)} UAVs" if len(scenario.uavs) > 1 else "nodes with finite data"
+        fleet = ", ".join(s.name for s in registry.specs() if s.fleet)
+        return f"method {spec.name}: {scenario.source} is a fleet ({why}); choose a fleet method ({fleet})"
+    return f"method {spec.name}: is a fleet method; {scenario.source} has one UAV"
+
+
 def _flown(ctx: RunContext, method: str, e: int, flights: int):
     """The real flight of episode ``e``, scored; exactly one per episode (else the method has a bug)."""
     if flights != 1:
@@ -179,16 +194,6 @@ def _prior_log(measurements, scenario, spec: registry.MethodSpec):
     if len(log) == 0:
         raise SkyharvestError("`measurements`: the campaign holds no measurement")
     return log
-
-
-def _check_out_dir(out: Path, resume: bool) -> None:
-    if (out / RESULT).exists() and not resume:
-        raise SkyharvestError(f"`out` {out}: holds a finished run ({RESULT}); choose another `out`")
-    if (out / CHECKPOINT).exists() and not resume:
-        raise SkyharvestError(f"`out` {out}: holds a checkpoint; pass `resume=True` to continue it")
-    if out.exists() and not out.is_dir():
-        raise SkyharvestError(f"`out` {out}: is not a directory")
-    out.mkdir(parents=True, exist_ok=True)
 
 
 def _progress(total: int, done: int, method: str, seed: int):

@@ -18,7 +18,8 @@ def _add_oracle(sub) -> None:
     )
     p.add_argument("scenario", help="scenario TOML file, or a builtin scenario name (paper)")
     p.add_argument("--json", action="store_true",
-                   help="print one JSON object {optimal_expected_data, actions, trajectory} on stdout")
+                   help="print one JSON object {optimal_expected_data, actions, trajectory} on stdout; for a fleet "
+                   "{best_expected_data, upper_bound, exact, actions (one list per UAV), trajectories}")
     p.add_argument("--plot", metavar="FILE.png", help="draw the city, nodes and optimal trajectory (Fig. 2 style)")
     p.add_argument("--force", action="store_true", help="overwrite an existing --plot file")
     _add_no_cache(p)
@@ -32,6 +33,8 @@ def _run_oracle(args) -> int:
 
     _check_png(args.plot, args.force)
     scenario = load_scenario(args.scenario)
+    if scenario.is_fleet:
+        return _run_fleet_oracle(args, scenario)
     world = scenario.world()
     plan = optimal_plan(world)
     if args.plot:
@@ -46,6 +49,32 @@ def _run_oracle(args) -> int:
         print(f"scenario: {scenario.source}")
         print(f"optimal expected data: {plan.expected_data:.6f} bits/s/Hz over {len(plan.actions)} steps")
         print(f"actions: {names}")
+        if args.plot:
+            print(f"figure: {args.plot}")
+    return 0
+
+
+def _run_fleet_oracle(args, scenario) -> int:
+    from ..fleet import Fleet
+    from ..fleet_planner import best_plan
+    from ..world import ACTION_NAMES
+
+    fleet = Fleet.from_scenario(scenario)
+    plan = best_plan(fleet)
+    kind = "exact optimum" if plan.exact else "best joint plan known"
+    if args.plot:
+        from ..plotting import fleet_figure, save_figure
+
+        title = f"{scenario.source}: {kind} {plan.best_expected_data:.4f} bits/s/Hz"
+        save_figure(fleet_figure(fleet, plan.trajectories, title=title), args.plot, overwrite=args.force)
+    if args.json:
+        _print_json(plan.to_json())
+    else:
+        print(f"scenario: {scenario.source} ({fleet.n} UAVs)")
+        print(f"{kind}: {plan.best_expected_data:.6f} bits/s/Hz; upper bound {plan.upper_bound:.6f} "
+              f"(gap {100 * (1 - plan.best_expected_data / plan.upper_bound):.2f} %)")
+        for u, acts in enumerate(plan.actions):
+            print(f"uav {u} ({len(acts)} steps): {' '.join(ACTION_NAMES[a] for a in acts)}")
         if args.plot:
             print(f"figure: {args.plot}")
     return 0
@@ -173,6 +202,8 @@ def _add_scenarios(sub) -> None:
     p.add_argument("--n", default="30", metavar="N", help="number of scenarios (>= 1, default 30)")
     p.add_argument("--seed", default="0", metavar="S", help="random seed (>= 0, default 0)")
     p.add_argument("--out", required=True, metavar="DIR", help="directory to write the suite into")
+    p.add_argument("--uavs", default="1", metavar="U", help="UAVs per scenario (default 1; >= 2: a fleet suite, "
+                   "files sSuU_000.toml, docs/model.md section 15)")
     p.add_argument("--force", action="store_true", help="overwrite the suite's files if they exist")
     p.set_defaults(run=_run_scenarios)
 
@@ -184,7 +215,8 @@ def _run_scenarios(args) -> int:
 
     n = _whole_number("--n", args.n, 1)
     seed = _whole_number("--seed", args.seed, 0)
-    suite = write_suite(args.out, n, seed, force=args.force)
+    uavs = _whole_number("--uavs", args.uavs, 1)
+    suite = write_suite(args.out, n, seed, force=args.force, uavs=uavs)
     tags = Counter(t for s in suite for t in s.tags)
     sizes = [s.params["lattice_positions"] for s in suite]
     print(f"wrote {n} scenarios to {args.out} (manifest {Path(args.out) / MANIFEST}); lattice "

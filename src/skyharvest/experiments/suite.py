@@ -31,9 +31,14 @@ Distribution of one scenario (uniform on the grid shown):
 | sigma LoS / NLoS | 1.0-4.0 dB / sigma_LoS..4.0 dB (0.1 dB) |
 | tx power, noise | 20 dBm, -80 dBm (the paper's) |
 
+A fleet suite (``--uavs U``, files ``s{S}u{U}_000.toml``, ...) draws the same scenarios and adds UAVs 1..U-1
+from a stream of their own: each at UAV 0's altitude (p = 0.3) or 5 m per index above it, starting on a free
+lattice cell within 3 moves of UAV 0's start, ending within 3 moves of its end, battery from its shortest
+path + 4 moves to 40 (0.5 grid).
+
 NLoS is never above LoS (alpha_NLoS >= alpha_LoS, beta_NLoS <= beta_LoS) and never less noisy. The
 channel ranges, their sources and the measured lattice sizes and world-build times are in docs/suite.md.
-Tags in suite.json: ``generated`` | ``eurecom``, ``one-anchor``,
+Tags in suite.json: ``generated`` | ``eurecom``, ``one-anchor``, ``fleet``, ``shared-altitude`` (two UAVs of a fleet at one altitude),
 ``anchor-beside-tall-building``, ``round-trip``, ``long-mission`` (battery >= 30), ``many-nodes``
 (K >= 9), ``large-city`` (a side >= 800 m).
 """
@@ -52,7 +57,7 @@ import numpy as np
 from .._io import atomic_write, toml_value
 from ..city import HEIGHT, X_MAX, X_MIN, Y_MAX, Y_MIN, City, builtin_city, generate_city
 from ..errors import SkyharvestError
-from ..limits import MAX_SUITE_SCENARIOS
+from ..limits import MAX_SUITE_SCENARIOS, MAX_UAVS
 from ..scenario import _inside_union, scenario_from_dict
 from ..world import Lattice
 
@@ -89,10 +94,11 @@ class SuiteScenario:
     city_json: str | None  # None for the builtin city
     params: dict
     tags: tuple[str, ...]
+    uavs: int = 1
 
     @property
     def stem(self) -> str:
-        return suite_stem(self.seed, self.index)
+        return suite_stem(self.seed, self.index, self.uavs)
 
     @property
     def files(self) -> dict[str, str]:
@@ -106,9 +112,10 @@ class SuiteScenario:
                 "tags": list(self.tags), "params": self.params}
 
 
-def suite_stem(seed: int, index: int) -> str:
-    """File stem of scenario ``index``: the seed is in the name, so two suites can share one sweep."""
-    return f"s{seed}_{index:03d}"
+def suite_stem(seed: int, index: int, uavs: int = 1) -> str:
+    """File stem of scenario ``index``: the seed (and a fleet's size) is in the name, so two suites can share
+    one sweep."""
+    return f"s{seed}_{index:03d}" if uavs == 1 else f"s{seed}u{uavs}_{index:03d}"
 
 
 def scenario_rng(seed: int, index: int) -> np.random.Generator:
@@ -187,10 +194,11 @@ def _beside_tall_building(rng: np.random.Generator, city: City, z: float) -> tup
     return None
 
 
-def draw_scenario(seed: int, index: int) -> SuiteScenario:
-    """Scenario ``index`` of the suite with ``seed`` (see the module docstring for the distribution)."""
+def draw_scenario(seed: int, index: int, uavs: int = 1) -> SuiteScenario:
+    """Scenario ``index`` of the suite with ``seed`` (see the module docstring for the distribution); with
+    ``uavs`` > 1 the same draw flown by a fleet (the extra UAVs from a stream of their own)."""
     rng = scenario_rng(seed, index)
-    stem = suite_stem(seed, index)
+    stem = suite_stem(seed, index, uavs)
     eurecom = bool(rng.random() < DISTRIBUTION["p_eurecom"])
     if eurecom:
         altitude = _grid(rng, 46, 100)
@@ -252,6 +260,12 @@ def draw_scenario(seed: int, index: int) -> SuiteScenario:
 
     city_key = {"builtin": EURECOM} if eurecom else {"file": f"{stem}.city.json"}
     raw = {"city": city_key, "uav": uav, "channel": channel, "nodes": nodes}
+    if uavs > 1:
+        fleet = [uav] + _draw_fleet(np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(index, 1))),
+                                    lattice, uav, uavs, city.max_height)
+        raw = {"city": city_key, "uavs": fleet, "channel": channel, "nodes": nodes}
+        tags.append("fleet")
+        tags += ["shared-altitude"] if len({u["altitude"] for u in fleet}) < len(fleet) else []
     if beside:
         nodes[beside_node]["name"] = "beside-tall-building"
     # Validate in memory through the public loader (a generated city as its generator spec: the city file
@@ -261,6 +275,8 @@ def draw_scenario(seed: int, index: int) -> SuiteScenario:
     scenario_from_dict(check, origin=f"suite scenario {stem}")
 
     params = {
+        **({"uavs": [{k: u[k] for k in ("start", "end", "altitude", "battery")} for u in raw["uavs"]]}
+           if uavs > 1 else {}),
         "city": city_params, "altitude": altitude, "step": step, "samples_per_step": samples,
         "lattice_shape": list(lattice.shape),
         "lattice_positions": lattice.n, "start": start, "end": end, "shortest_path_moves": shortest,
@@ -268,18 +284,53 @@ def draw_scenario(seed: int, index: int) -> SuiteScenario:
         "node_height": node_height, "channel": {"los": channel["los"], "nlos": channel["nlos"]},
         "beside_anchor": {"node": beside_node, **beside[1]} if beside else None,
     }
+    flag = f" --uavs {uavs}" if uavs > 1 else ""
     header = (f"# skyharvest scenario suite, seed {seed}, scenario {index} "
-              f"(`skyharvest scenarios --seed {seed}`; drawn parameters in {MANIFEST})\n# tags: {', '.join(tags)}\n")
+              f"(`skyharvest scenarios --seed {seed}{flag}`; drawn parameters in {MANIFEST})\n# tags: {', '.join(tags)}\n")
     toml = header + _to_toml(raw)
     city_json = None if eurecom else json.dumps(city.to_dict(), indent=1) + "\n"
-    return SuiteScenario(seed, index, toml, city_json, params, tuple(tags))
+    return SuiteScenario(seed, index, toml, city_json, params, tuple(tags), uavs)
+
+
+FLEET_NEAR_MOVES = 3  # a fleet's extra UAVs start (and end) within this many moves of UAV 0's start (end)
+
+
+def _draw_fleet(rng: np.random.Generator, lattice: Lattice, uav: dict, n: int, max_height: float) -> list[dict]:
+    """UAVs 1..n-1 of a fleet: each at UAV 0's altitude (p = 0.3) or 5 m per index above it, starting on a
+    free lattice cell within ``FLEET_NEAR_MOVES`` of UAV 0's start (a shared depot), ending within as many
+    moves of its end, with a battery of its own (>= its shortest path + the margin, up to 40)."""
+    ij0 = lattice.ij[lattice.index(uav["start"])]
+    ijF = lattice.ij[lattice.index(uav["end"])]
+    taken = {(float(uav["altitude"]), tuple(uav["start"]))}
+    out = []
+    for u in range(1, n):
+        alt = float(uav["altitude"]) if rng.random() < 0.3 else float(uav["altitude"]) + 5.0 * u
+        near = np.abs(lattice.ij - ij0).sum(axis=1)
+        starts = [p for p in np.flatnonzero(near <= FLEET_NEAR_MOVES)
+                  if (alt, tuple(float(v) for v in lattice.positions[p])) not in taken]
+        start = [float(v) for v in lattice.positions[starts[int(rng.integers(len(starts)))]]]
+        ends = np.flatnonzero(np.abs(lattice.ij - ijF).sum(axis=1) <= FLEET_NEAR_MOVES)
+        end = [float(v) for v in lattice.positions[ends[int(rng.integers(len(ends)))]]]
+        taken.add((alt, tuple(start)))
+        shortest = round((abs(end[0] - start[0]) + abs(end[1] - start[1])) / lattice.step)
+        lo = 2 * (shortest + MARGIN_MOVES)
+        battery = _grid(rng, lo, max(lo, 80), 0.5)
+        out.append({"start": start, "end": end, "altitude": alt, "step": uav["step"], "battery": battery,
+                    "samples_per_step": uav["samples_per_step"]})
+    return out
 
 
 def _to_toml(raw: dict) -> str:
     lines = []
     for section in ("city", "uav", "channel"):
+        if section not in raw:
+            continue
         lines.append(f"[{section}]")
         lines += [f"{k} = {toml_value(v)}" for k, v in raw[section].items()]
+        lines.append("")
+    for u in raw.get("uavs", []):
+        lines.append("[[uavs]]")
+        lines += [f"{k} = {toml_value(v)}" for k, v in u.items()]
         lines.append("")
     for node in raw["nodes"]:
         lines.append("[[nodes]]")
@@ -287,17 +338,20 @@ def _to_toml(raw: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def generate_suite(n: int, seed: int) -> list[SuiteScenario]:
-    return [draw_scenario(seed, i) for i in range(n)]
+def generate_suite(n: int, seed: int, uavs: int = 1) -> list[SuiteScenario]:
+    return [draw_scenario(seed, i, uavs) for i in range(n)]
 
 
 def manifest(suite: list[SuiteScenario], seed: int) -> dict:
+    uavs = suite[0].uavs if suite else 1
+    flag = f" --uavs {uavs}" if uavs > 1 else ""
     return {"format": SUITE_FORMAT, "version": SUITE_VERSION, "seed": seed, "n": len(suite),
-            "command": f"skyharvest scenarios --n {len(suite)} --seed {seed}",
+            **({"uavs": uavs} if uavs > 1 else {}),
+            "command": f"skyharvest scenarios --n {len(suite)} --seed {seed}{flag}",
             "distribution": DISTRIBUTION, "scenarios": [s.manifest_entry() for s in suite]}
 
 
-def write_suite(out: str | Path, n: int, seed: int, force: bool = False) -> list[SuiteScenario]:
+def write_suite(out: str | Path, n: int, seed: int, force: bool = False, uavs: int = 1) -> list[SuiteScenario]:
     """Draw the suite, check that none of its files exists (unless ``force``), then write each atomically.
 
     The manifest is written last: a suite directory with a ``suite.json`` is complete.
@@ -308,10 +362,12 @@ def write_suite(out: str | Path, n: int, seed: int, force: bool = False) -> list
         raise SkyharvestError(f"`n`: {n:,} scenarios is over the limit of {MAX_SUITE_SCENARIOS:,} per suite")
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise SkyharvestError(f"`seed`: must be a whole number >= 0 (got {seed!r})")
+    if isinstance(uavs, bool) or not isinstance(uavs, int) or not 1 <= uavs <= MAX_UAVS:
+        raise SkyharvestError(f"`uavs`: must be a whole number 1..{MAX_UAVS} (got {uavs!r})")
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise SkyharvestError(f"`out` {out}: exists and is not a directory")
-    suite = generate_suite(n, seed)
+    suite = generate_suite(n, seed, uavs)
     files = {name: text for s in suite for name, text in s.files.items()}
     files[MANIFEST] = json.dumps(manifest(suite, seed), indent=1) + "\n"
     if not force:

@@ -18,7 +18,9 @@ it keeps is a running sum:
 
 Rows are added one at a time in log order by a compiled kernel, so the sums do not depend on how the log
 was cut into chunks: a run resumed from its log (replayed at once) holds the same sums as the unbroken
-run that added them step by step.
+run that added them step by step. The channel and the posteriors are functions of the sums alone
+(``channel_of_sums``, ``log_likelihood_of_sums``): a fleet's per-UAV learners add theirs up and learn one
+world (``learn.fleet_learner``).
 """
 
 from __future__ import annotations
@@ -56,6 +58,84 @@ def _residual_sd(sums, m0, P0) -> float:
     return math.sqrt(max(sgg - 2 * m @ Sxg + m @ Sxx @ m, 0.0) / max(n - 2, 1.0)) or SIGMA_PRIOR_DB
 
 
+def check_config(c: InFlightConfig) -> None:
+    if not (c.grid_m > 0 and c.model_error_db >= 0 and c.tempering >= 1):
+        raise LearningError("in-flight learner: needs grid_m > 0, model_error_db >= 0, tempering >= 1")
+
+
+def candidate_grid(city, node_height: float, grid_m: float, n_points: int) -> tuple[np.ndarray, float]:
+    """Grid points off the buildings and their step: ``grid_m`` coarsened until candidates x ``n_points``
+    (the sample points tabulated against every candidate) fit ``limits.MAX_IN_FLIGHT_ENTRIES``."""
+    fmap, step = FeasibleMap(city, node_height), float(grid_m)
+    while True:
+        cand = fmap.grid(step, offset=(step / 2, step / 2))
+        if len(cand) * n_points <= limits.MAX_IN_FLIGHT_ENTRIES or step > 1e4:
+            break
+        step *= 1.25
+    if len(cand) == 0:
+        raise LearningError("in-flight learner: no candidate node position off the buildings")
+    return cand, step
+
+
+def channel_of_sums(sums: np.ndarray, prior: ChannelPrior) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per class (0 NLoS, 1 LoS) of the anchors' sums (2, 6): line (level, slope) at x, its covariance
+    (2, 2), shadowing sigma. A function of the sums alone, so a fleet's pooled sums give the fleet's line."""
+    line, cov, sigma = np.zeros((2, 2)), np.zeros((2, 2, 2)), np.zeros(2)
+    p = prior
+    # the shadowing prior of a class: the other class's residual spread once it has data (a class the
+    # anchors never see would otherwise keep a broad prior spread, and every candidate claiming that
+    # class would lose against one explaining all data by the well-measured class)
+    s0 = [SIGMA_PRIOR_DB, SIGMA_PRIOR_DB]
+    for z in (0, 1):
+        o = sums[1 - z]
+        if o[0] >= MIN_POOL and sums[z][0] < MIN_POOL:
+            s0[z] = _residual_sd(o, p.line(bool(1 - z)), p.precision(bool(1 - z)))
+    for z in (0, 1):
+        n, sx, sxx, sg, sgx, sgg = sums[z]
+        m0 = np.asarray(p.line(bool(z)))
+        P0 = p.precision(bool(z))
+        Sxx, Sxg = np.array([[n, sx], [sx, sxx]]), np.array([sg, sgx])
+        s2 = s0[z] ** 2
+        for _ in range(3):  # posterior mean given sigma, then sigma given the residuals
+            A = P0 + Sxx / s2
+            m = np.linalg.solve(A, P0 @ m0 + Sxg / s2)
+            rss = max(sgg - 2 * m @ Sxg + m @ Sxx @ m, 0.0)
+            s2 = (rss + SIGMA_PRIOR_DOF * s0[z] ** 2) / (n + SIGMA_PRIOR_DOF)
+        A = P0 + Sxx / s2
+        xbar = sx / n if n > 0 else 0.0
+        fl2, fs2 = p.floor_level_db**2, p.floor_slope_db**2
+        floor = np.array([[fl2 + fs2 * xbar**2, -fs2 * xbar], [-fs2 * xbar, fs2]])
+        line[z], cov[z] = np.linalg.solve(A, P0 @ m0 + Sxg / s2), np.linalg.inv(A) + floor
+        sigma[z] = math.sqrt(s2)
+    return line, cov, sigma
+
+
+def log_likelihood_of_sums(stats: np.ndarray, line, cov, sigma, model_error_db: float,
+                           tempering: float) -> np.ndarray:
+    """(Ku, C) log-likelihood of each unknown node's sums (Ku, C, 2, 6) at each candidate, the line's
+    uncertainty integrated out (per class, closed form with 2 x 2 matrices), tempered."""
+    ll = np.zeros(stats.shape[:2])
+    e2 = model_error_db**2
+    for z in (0, 1):
+        n, sx, sxx, sg, sgx, sgg = np.moveaxis(stats[:, :, z], -1, 0)
+        s2, (a, b), cz = sigma[z] ** 2 + e2, line[z], cov[z]
+        rr = sgg - 2 * (a * sg + b * sgx) + a * a * n + 2 * a * b * sx + b * b * sxx
+        u0, u1 = sg - a * n - b * sx, sgx - a * sx - b * sxx  # X' r
+        ci = np.linalg.inv(cz)
+        m00, m01, m11 = ci[0, 0] + n / s2, ci[0, 1] + sx / s2, ci[1, 1] + sxx / s2
+        det = m00 * m11 - m01 * m01
+        quad = (m11 * u0 * u0 - 2 * m01 * u0 * u1 + m00 * u1 * u1) / det
+        logdet = np.log(det * np.linalg.det(cz))
+        ll -= 0.5 * (n * math.log(2 * math.pi * s2) + logdet + rr / s2 - quad / s2**2)
+    return ll / tempering
+
+
+def posterior_of_log_likelihood(ll: np.ndarray) -> np.ndarray:
+    """(Ku, C) each unknown node's posterior over the candidates (uniform prior)."""
+    w = np.exp(ll - ll.max(axis=1, keepdims=True))
+    return w / w.sum(axis=1, keepdims=True)
+
+
 @njit(cache=True)
 def _add_rows(stats, cls, x, col, node, gain):
     """stats[node, c, cls[c, col], :] += (1, x, x^2, g, g x, g^2) for every row, in row order."""
@@ -79,12 +159,14 @@ class InFlightLearner:
     """Running sums of a measurement log; ``update()`` turns them into the posterior-expected step data."""
 
     def __init__(self, scenario, points_xy: np.ndarray, point_index: np.ndarray, valid: np.ndarray,
-                 prior: ChannelPrior | None = None, config: InFlightConfig | None = None):
+                 prior: ChannelPrior | None = None, config: InFlightConfig | None = None,
+                 candidates: np.ndarray | None = None, candidates_step: float | None = None):
+        """``candidates`` (C, 2), with their grid step ``candidates_step`` (default ``config.grid_m``): the
+        candidate node positions given instead of computed (a fleet's UAVs share one grid, so their sums
+        add up); None: this UAV's own grid."""
         self.scenario, self.prior = scenario, prior or ChannelPrior()
         self.config = config or InFlightConfig()
-        c = self.config
-        if not (c.grid_m > 0 and c.model_error_db >= 0 and c.tempering >= 1):
-            raise LearningError("in-flight learner: needs grid_m > 0, model_error_db >= 0, tempering >= 1")
+        check_config(self.config)
         self.points_xy, self.point_index, self.valid = points_xy, point_index, valid
         self.height = float(scenario.uav.altitude - scenario.node_height)
         known = np.asarray(scenario.known, dtype=bool)
@@ -94,7 +176,7 @@ class InFlightLearner:
         # node index -> its row in the sums: anchors pool into row 0 of ``anchor_stats`` (one channel)
         self._row = np.full(self.n_nodes, -1, np.int64)
         self._row[self.unknown] = np.arange(len(self.unknown))
-        self.cand = self._candidates()
+        self.cand = self._candidates() if candidates is None else self._given(candidates, candidates_step)
         self._cand_xyz = np.column_stack([self.cand, np.full(len(self.cand), float(scenario.node_height))])
         self._tabulate()
         self._point_key = {self._key(p): i for i, p in enumerate(points_xy)}
@@ -109,15 +191,19 @@ class InFlightLearner:
     # ---- fixed geometry ------------------------------------------------------------------------
     def _candidates(self) -> np.ndarray:
         """Grid points off the buildings, the step coarsened until candidates x sample points fit the limit."""
-        fmap, step = FeasibleMap(self.scenario.uav_city, self.scenario.node_height), float(self.config.grid_m)
-        while True:
-            cand = fmap.grid(step, offset=(step / 2, step / 2))
-            if len(cand) * len(self.points_xy) <= limits.MAX_IN_FLIGHT_ENTRIES or step > 1e4:
-                break
-            step *= 1.25
-        if len(cand) == 0:
-            raise LearningError("in-flight learner: no candidate node position off the buildings")
-        self.grid_m = step
+        cand, self.grid_m = candidate_grid(self.scenario.uav_city, self.scenario.node_height, self.config.grid_m,
+                                           len(self.points_xy))
+        return cand
+
+    def _given(self, candidates, step) -> np.ndarray:
+        cand = np.asarray(candidates, dtype=float)
+        if cand.ndim != 2 or cand.shape[1] != 2 or len(cand) == 0 or not np.isfinite(cand).all():
+            raise LearningError(f"in-flight learner: candidates must be finite positions (C >= 1, 2), got shape "
+                                f"{cand.shape}")
+        if len(cand) * len(self.points_xy) > limits.MAX_IN_FLIGHT_ENTRIES:
+            raise LearningError(f"in-flight learner: candidates: {len(cand)} x {len(self.points_xy)} sample points "
+                                f"exceed limits.MAX_IN_FLIGHT_ENTRIES ({limits.MAX_IN_FLIGHT_ENTRIES})")
+        self.grid_m = float(self.config.grid_m if step is None else step)
         return cand
 
     def _x_between(self, uav_xy: np.ndarray, node_xy: np.ndarray) -> np.ndarray:
@@ -197,60 +283,17 @@ class InFlightLearner:
     # ---- the channel -----------------------------------------------------------------------------
     def channel(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Per class (0 NLoS, 1 LoS): line (level, slope) at x, its covariance (2, 2), shadowing sigma."""
-        line, cov, sigma = np.zeros((2, 2)), np.zeros((2, 2, 2)), np.zeros(2)
-        p = self.prior
-        sums = self.anchor_stats[0, 0]
-        # the shadowing prior of a class: the other class's residual spread once it has data (a class the
-        # anchors never see would otherwise keep a broad prior spread, and every candidate claiming that
-        # class would lose against one explaining all data by the well-measured class)
-        s0 = [SIGMA_PRIOR_DB, SIGMA_PRIOR_DB]
-        for z in (0, 1):
-            o = sums[1 - z]
-            if o[0] >= MIN_POOL and sums[z][0] < MIN_POOL:
-                s0[z] = _residual_sd(o, p.line(bool(1 - z)), p.precision(bool(1 - z)))
-        for z in (0, 1):
-            n, sx, sxx, sg, sgx, sgg = sums[z]
-            m0 = np.asarray(p.line(bool(z)))
-            P0 = p.precision(bool(z))
-            Sxx, Sxg = np.array([[n, sx], [sx, sxx]]), np.array([sg, sgx])
-            s2 = s0[z] ** 2
-            for _ in range(3):  # posterior mean given sigma, then sigma given the residuals
-                A = P0 + Sxx / s2
-                m = np.linalg.solve(A, P0 @ m0 + Sxg / s2)
-                rss = max(sgg - 2 * m @ Sxg + m @ Sxx @ m, 0.0)
-                s2 = (rss + SIGMA_PRIOR_DOF * s0[z] ** 2) / (n + SIGMA_PRIOR_DOF)
-            A = P0 + Sxx / s2
-            xbar = sx / n if n > 0 else 0.0
-            fl2, fs2 = p.floor_level_db**2, p.floor_slope_db**2
-            floor = np.array([[fl2 + fs2 * xbar**2, -fs2 * xbar], [-fs2 * xbar, fs2]])
-            line[z], cov[z] = np.linalg.solve(A, P0 @ m0 + Sxg / s2), np.linalg.inv(A) + floor
-            sigma[z] = math.sqrt(s2)
-        return line, cov, sigma
+        return channel_of_sums(self.anchor_stats[0, 0], self.prior)
 
     # ---- the nodes -------------------------------------------------------------------------------
     def log_likelihood(self, line, cov, sigma) -> np.ndarray:
         """(Ku, C) log-likelihood of each unknown node's measurements at each candidate, the line's
         uncertainty integrated out (per class, closed form with 2 x 2 matrices), tempered."""
-        ll = np.zeros(self.stats.shape[:2])
-        e2 = self.config.model_error_db**2
-        for z in (0, 1):
-            n, sx, sxx, sg, sgx, sgg = np.moveaxis(self.stats[:, :, z], -1, 0)
-            s2, (a, b), cz = sigma[z] ** 2 + e2, line[z], cov[z]
-            rr = sgg - 2 * (a * sg + b * sgx) + a * a * n + 2 * a * b * sx + b * b * sxx
-            u0, u1 = sg - a * n - b * sx, sgx - a * sx - b * sxx  # X' r
-            ci = np.linalg.inv(cz)
-            m00, m01, m11 = ci[0, 0] + n / s2, ci[0, 1] + sx / s2, ci[1, 1] + sxx / s2
-            det = m00 * m11 - m01 * m01
-            quad = (m11 * u0 * u0 - 2 * m01 * u0 * u1 + m00 * u1 * u1) / det
-            logdet = np.log(det * np.linalg.det(cz))
-            ll -= 0.5 * (n * math.log(2 * math.pi * s2) + logdet + rr / s2 - quad / s2**2)
-        return ll / self.config.tempering
+        return log_likelihood_of_sums(self.stats, line, cov, sigma, self.config.model_error_db, self.config.tempering)
 
     def posterior(self, line, cov, sigma) -> np.ndarray:
         """(Ku, C) each unknown node's posterior over the candidates (uniform prior)."""
-        ll = self.log_likelihood(line, cov, sigma)
-        w = np.exp(ll - ll.max(axis=1, keepdims=True))
-        return w / w.sum(axis=1, keepdims=True)
+        return posterior_of_log_likelihood(self.log_likelihood(line, cov, sigma))
 
     # ---- the posterior-expected world ----------------------------------------------------------
     def _expected_rate(self, line, cov, sigma, z, x) -> np.ndarray:
@@ -264,18 +307,40 @@ class InFlightLearner:
         """(2 * N_BINS,) expected rate per (class, log-distance bin)."""
         return np.concatenate([self._expected_rate(line, cov, sigma, z, self._x_bins) for z in (0, 1)])
 
+    def _point_rates(self, line, cov, sigma, post) -> tuple[list[np.ndarray], np.ndarray | None]:
+        """Expected rate at every sample point: per anchor (U,) at its known position, and (Ku, U) (float32)
+        of each unknown node averaged over its posterior (candidates of negligible mass skipped)."""
+        anchors = [self._expected_rate(line, cov, sigma, self._anchor_los[:, i].astype(int), self._anchor_x[:, i])
+                   for i in range(len(self.anchors))]
+        if not len(self.unknown):
+            return anchors, None
+        table = self.rate_table(line, cov, sigma)
+        support = np.flatnonzero(post.max(axis=0) > 1e-9)
+        rates = table.astype(np.float32)[self._table_index[support]]  # (n, U)
+        return anchors, post[:, support].astype(np.float32) @ rates
+
     def update(self):
         """The posterior-expected step data (P, 5) of the current sums, and each node's posterior."""
         line, cov, sigma = self.channel()
         post = self.posterior(line, cov, sigma)
-        table = self.rate_table(line, cov, sigma)
+        anchors, unknown = self._point_rates(line, cov, sigma, post)
         per_point = np.zeros(len(self.points_xy))
-        for i in range(len(self.anchors)):  # anchors at their known positions
-            per_point += self._expected_rate(line, cov, sigma, self._anchor_los[:, i].astype(int), self._anchor_x[:, i])
-        if len(self.unknown):
-            support = np.flatnonzero(post.max(axis=0) > 1e-9)
-            rates = table.astype(np.float32)[self._table_index[support]]  # (n, U)
-            per_point += (post[:, support].astype(np.float32) @ rates).sum(axis=0, dtype=np.float64)
+        for r in anchors:  # anchors at their known positions
+            per_point += r
+        if unknown is not None:
+            per_point += unknown.sum(axis=0, dtype=np.float64)
         per_point /= self.n_nodes
         step = per_point[self.point_index].mean(axis=2)
         return np.where(self.valid, step, 0.0), post
+
+    def node_rates(self, line, cov, sigma, post) -> np.ndarray:
+        """(P, 5, K) the posterior-expected rate to each node of every step (0 off the lattice), without the
+        1/K slot: R_{u,k} of a fleet (``fleet.step_rates``) for the given channel and posteriors."""
+        anchors, unknown = self._point_rates(line, cov, sigma, post)
+        per_point = np.zeros((len(self.points_xy), self.n_nodes))
+        for i, r in zip(self.anchors, anchors):
+            per_point[:, i] = r
+        if unknown is not None:
+            per_point[:, self.unknown] = unknown.T
+        rates = per_point[self.point_index].mean(axis=2)
+        return np.where(self.valid[..., None], rates, 0.0)

@@ -44,7 +44,7 @@ def scenario_fingerprint(scenario) -> str:
     payload = {
         "city": {"size": [float(s) for s in city.size],
                  "boxes": hashlib.sha256(np.ascontiguousarray(city.boxes, dtype="<f8").tobytes()).hexdigest()},
-        "uav": spec.uav.model_dump(),
+        "uav": spec.uav_list[0].model_dump(),  # a fleet logs one file per UAV (Scenario.for_uav)
         "channel": spec.channel.model_dump(),
         "nodes": [{"position": [float(v) for v in n.position], "known": bool(n.known)} for n in spec.nodes],
     }
