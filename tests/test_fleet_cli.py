@@ -125,3 +125,12 @@ def test_fleet_suite_is_a_deterministic_fleet_of_the_same_draws(tmp_path):
             assert np.abs(np.subtract(u.start, sc.uavs[0].start)).sum() / lat0.step <= 3 + 1e-9
     with pytest.raises(SkyharvestError, match=r"`uavs`: must be a whole number 1\.\.16 \(got 0\)"):
         write_suite(tmp_path / "c", 2, seed=5, uavs=0)
+
+
+def test_sweep_refuses_a_method_of_the_other_kind_before_any_run(tmp_path, capsys):
+    out = tmp_path / "sweep"
+    assert main(["sweep", "paper", "--methods", "fleet-model-aided-dp", "--seeds", "1", "--real-episodes", "1",
+                 "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "fleet-model-aided-dp cannot run on paper (a one-UAV scenario)" in err and err.count("\n") == 1
+    assert not out.exists()  # refused before anything is written

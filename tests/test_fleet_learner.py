@@ -12,7 +12,7 @@ from skyharvest.channel import expected_rate_reference
 from skyharvest.errors import LearningError
 from skyharvest.fleet import Fleet, step_rates
 from skyharvest.geometry import los_reference
-from skyharvest.learn.fleet_learner import FleetLearner
+from skyharvest.learn.fleet_learner import FineConfig, FinePosterior, FleetLearner
 from skyharvest.learn.in_flight import SIGMA_PRIOR_DB, InFlightLearner
 from skyharvest.learn.log import MeasurementLog
 from skyharvest.learn.priors import ChannelPrior
@@ -70,7 +70,7 @@ def test_one_uav_fleet_is_the_in_flight_learner(solo):
     fleet = Fleet.from_scenario(solo)
     w = fleet.worlds[0]
     (log,) = _logs(solo, fleet, 2, seed=1)
-    fl = FleetLearner(solo, fleet)
+    fl = FleetLearner(solo, fleet, fine=None)  # refinement off: exactly the one-UAV in-flight learner
     one = InFlightLearner(solo, w.points_xy, w.point_index, w.valid)
     assert np.array_equal(fl.cand, one.cand) and fl.grid_m == one.grid_m
     for lr_log in (MeasurementLog.for_scenario(solo), log):  # the prior, then two flights
@@ -141,7 +141,7 @@ def test_a_certain_posterior_gives_each_uav_the_rates_of_that_world(duo, monkeyp
     # catches: nodes' columns permuted (which a sum over nodes cannot see), one UAV's table used for another,
     # anchors not at their known positions
     fleet = Fleet.from_scenario(duo)
-    fl = FleetLearner(duo, fleet)
+    fl = FleetLearner(duo, fleet, fine=None)  # the coarse posterior given is the one used
     fl.add_logs(_logs(duo, fleet, 1, seed=3))
     line, _, sigma = fl.channel()
     monkeypatch.setattr(fl, "channel", lambda *a: (line, np.zeros((2, 2, 2)), sigma))
@@ -197,6 +197,7 @@ def test_no_rows_is_the_prior_world(duo):
                     at = np.column_stack([fl.cand, np.full(C, duo.node_height)])
                     want = np.mean([prior_rate(np.tile(q, (C, 1)), at).mean() for q in uav])
                 assert r[p_, a, k] == pytest.approx(want, rel=2e-3)
+    assert fl.fine_posteriors() == [None, None]  # spread over every cell: left coarse
     assert np.allclose(fl.estimates()[fl.unknown], fl.cand.mean(axis=0))
     r90 = fl.radius90()
     assert (r90[fl.known] == 0).all() and (r90[fl.unknown] > 40).all()
@@ -216,7 +217,7 @@ def test_logs_of_other_uavs_are_refused(duo):
 def test_estimates_and_radius_of_a_two_point_posterior(duo, monkeypatch):
     # catches: a mean over the wrong axis or of swapped coordinates, the radius around the wrong centre or
     # of another mass than 90 %
-    fl = FleetLearner(duo, Fleet.from_scenario(duo))
+    fl = FleetLearner(duo, Fleet.from_scenario(duo), fine=None)  # the coarse posterior given is the one used
     a, b = 0, len(fl.cand) - 1
     post = np.zeros((len(fl.unknown), len(fl.cand)))
     post[0, a], post[0, b] = 0.6, 0.4
@@ -247,17 +248,156 @@ def test_fleet_paper_flights_localize_the_nodes_and_chunks_do_not_matter():
         fl.add_logs(logs)  # after each flight: the logs in two chunks
         errors.append(err())
     rates, post = fl.update()
+    fine = fl.fine_posteriors()
     sums = [(lr.stats.copy(), lr.anchor_stats.copy()) for lr in fl.learners]
     medians = [float(np.median(e)) for e in errors]
     assert medians[0] > 150 and medians[1] < medians[0] and medians[2] < 60
     assert errors[2].mean() < errors[1].mean() < errors[0].mean()
     assert (fl.radius90()[fl.unknown] < 60).all()
+    # the refinement beats the coarse grid's quantization: the truth is 1.25 m (each axis) off the fine lattice
+    coarse = np.linalg.norm(fl.estimates(post)[fl.unknown] - truth, axis=1)
+    assert sum(f is not None for f in fine) >= 5 and np.median(errors[2]) < 2.5 < np.median(coarse)
     fl.reset()
+    fl._fine_cells.clear()  # nothing kept from the step-by-step run: the fine sums of a replay from scratch
     assert fl.rows == [0, 0, 0]
     fl.add_logs(logs)  # at once
     for lr, (stats, anchor) in zip(fl.learners, sums):
         assert np.array_equal(lr.stats, stats) and np.array_equal(lr.anchor_stats, anchor)
     again, post2 = fl.update()
     assert np.array_equal(post, post2) and all(np.array_equal(a, b) for a, b in zip(rates, again))
+    for f, g in zip(fine, fl.fine_posteriors()):
+        assert (f is None) == (g is None)
+        if f is not None:
+            assert f.cells == g.cells and np.array_equal(f.points, g.points) and np.array_equal(f.weights, g.weights)
     learned = fleet.with_rates(rates)
     assert [r.shape for r in learned.rates] == [r.shape for r in fleet.rates]
+
+
+# ---- the fine refinement ---------------------------------------------------------------------------------
+SHARP_NODES = [(101.0, 64.0), (128.0, 101.0)]  # 4.1 and 5 m from the nearest candidate of the 10 m grid, 1 m from
+# the nearest point of the 2 m fine lattice (odd coordinates); the first 4 m from a building's wall
+
+
+@pytest.fixture(scope="module")
+def sharp():
+    """The two-UAV scenario, near-noiseless (0.1 dB shadowing), the unknown nodes between coarse candidates."""
+    d = _dict()
+    uav = dict(d.pop("uav"), battery=10.0, samples_per_step=8)
+    d["uavs"] = [dict(uav, altitude=ALTITUDES[0]), dict(uav, altitude=ALTITUDES[1], start=[100.0, 50.0], battery=9.0)]
+    for z in ("los", "nlos"):
+        d["channel"][z]["sigma_db"] = 0.1
+    d["nodes"][1]["position"], d["nodes"][2]["position"] = map(list, SHARP_NODES)
+    return scenario_from_dict(d, origin="fleet learner test (sharp)")
+
+
+@pytest.fixture(scope="module")
+def sharp_run(sharp):
+    fleet = Fleet.from_scenario(sharp)
+    logs = _logs(sharp, fleet, 3, seed=5)
+    fl = FleetLearner(sharp, fleet)
+    fl.add_logs(logs)
+    rates, post = fl.update()
+    return fleet, logs, fl, rates, post
+
+
+def test_refinement_locates_a_node_between_coarse_grid_points(sharp, sharp_run):
+    # catches: a fine grid that is not scored (the coarse answer returned), fine sums of the wrong node or at the
+    # wrong altitude, a fine point's class from its coarse cell's centre
+    fleet, logs, fl, rates, post = sharp_run
+    assert fl.grid_m == 10.0
+    truth = np.array(SHARP_NODES)
+    assert np.linalg.norm(fl.cand[:, None] - truth[None], axis=2).min(axis=0) == pytest.approx([np.hypot(4, 1), 5.0])
+    fine = fl.fine_posteriors()
+    assert all(isinstance(f, FinePosterior) for f in fine)
+    err = np.linalg.norm(fl.estimates()[fl.unknown] - truth, axis=1)
+    coarse = np.linalg.norm(fl.estimates(post)[fl.unknown] - truth, axis=1)
+    assert (err < fl.grid_m / 4).all()  # no coarse candidate is nearer than 0.41 grid_m
+    assert (coarse > fl.grid_m / 4).all()  # the same rows on the coarse grid alone
+    assert (fl.radius90()[fl.unknown] < fl.grid_m / 4).all()
+    # the fine sums: every UAV's rows of the node at the fine point, each at its own altitude and class
+    for row, (k, f) in enumerate(zip(fl.unknown, fine)):
+        key = f.cells[int(f.cell_of[np.argmax(f.weights)])]
+        sums = fl._cell_sums(fl._cell(key), row)
+        pts = f.points[f.cell_of == f.cells.index(key)]
+        for i in (0, len(pts) // 2, len(pts) - 1):
+            assert np.allclose(sums[i], _hand_sums(sharp, logs, k, pts[i], ALTITUDES), rtol=1e-11, atol=1e-9)
+
+
+def test_fine_posterior_sums_to_one_inside_its_cells(sharp, sharp_run):
+    # catches: weights not normalised, points outside the cells they claim or inside a building, a fine lattice
+    # that does not cover its cell, cells far from the coarse support
+    fleet, logs, fl, rates, post = sharp_run
+    g, h = fl.grid_m, fl.grid_m / 5
+    boxes = sharp.uav_city.boxes
+    for row, f in enumerate(fl.fine_posteriors()):
+        assert f.weights.sum() == pytest.approx(1.0, abs=1e-12) and (f.weights >= 0).all()
+        ij = np.floor(f.points / g).astype(int)
+        assert [tuple(c) for c in ij] == [f.cells[i] for i in f.cell_of]  # each point inside its own cell
+        # every point of a cell off the buildings: the cell's 5 x 5 points at (i + 0.1 + 0.2 a) g
+        for i, (a, b) in enumerate(f.cells):
+            sub = np.arange(5) * h + h / 2
+            want = np.array([(a * g + x, b * g + y) for x in sub for y in sub])
+            wx, wy = want[:, None, 0], want[:, None, 1]
+            inside = ((wx > boxes[:, 0]) & (wx < boxes[:, 2]) & (wy > boxes[:, 1]) & (wy < boxes[:, 3])
+                      & (boxes[:, 4] > sharp.node_height)).any(axis=1)
+            assert np.allclose(np.sort(f.points[f.cell_of == i], axis=0), np.sort(want[~inside], axis=0))
+        # the cells: the coarse support (>= 1e-3 of the top candidate) and the 4 best local maxima of the coarse
+        # likelihood (brute force: no better candidate among the 8 grid neighbours), grown by <= `expand` rings
+        ll = fl.log_likelihood(*fl.channel())[row]
+        near = np.linalg.norm(fl.cand[:, None] - fl.cand[None], axis=2) < 1.5 * g
+        maxima = np.flatnonzero([(ll[i] >= ll[near[i]]).all() for i in range(len(ll))])
+        basins = maxima[np.argsort(-ll[maxima], kind="stable")][:FineConfig().basins + 1]
+        top = np.vstack([fl.cand[post[row] >= 1e-3 * post[row].max()], fl.cand[basins]])
+        core = np.unique(np.floor(top / g).astype(int), axis=0)
+        ring = np.abs(np.array(f.cells)[:, None, :] - core[None]).max(axis=2).min(axis=1)
+        assert (ring <= FineConfig().expand).all() and (ring == 0).sum() == len(core)
+        est = fl.estimates()[fl.unknown[row]]
+        assert np.allclose(est, (f.weights[:, None] * f.points).sum(axis=0))
+
+
+def test_refinement_off_is_the_coarse_update(sharp, sharp_run):
+    # catches: the switch leaving the refinement on, refinement touching the anchors or the channel, the
+    # refined nodes' columns unchanged
+    fleet, logs, fl, rates, post = sharp_run
+    off = FleetLearner(sharp, fleet, config=fl.config, fine=None)
+    off.add_logs(logs)
+    coarse, post0 = off.update()
+    assert np.array_equal(post0, post) and off.fine_posteriors() == [None, None]
+    assert np.array_equal(off.estimates(), fl.estimates(post))
+    for u in range(fleet.n):  # the coarse update: the in-flight learner's rates on the pooled posterior
+        assert np.array_equal(coarse[u], off.learners[u].node_rates(*off.channel(), post))
+        a = fl.known
+        assert np.array_equal(rates[u][..., a], coarse[u][..., a])
+        assert not np.allclose(rates[u][..., ~a], coarse[u][..., ~a], rtol=1e-3)
+
+
+def test_a_certain_fine_posterior_gives_the_rates_of_that_world(sharp, sharp_run, monkeypatch):
+    # catches: a fine point's rate-table index of another point or of its cell's centre, the wrong UAV's
+    # sample points, a swapped axis
+    fleet, logs, fl, _, _ = sharp_run
+    line, _, sigma = fl.channel()
+    post = fl.posterior(*fl.channel())
+    monkeypatch.setattr(fl, "channel", lambda *a: (line, np.zeros((2, 2, 2)), sigma))
+    monkeypatch.setattr(fl, "posterior", lambda *a: post)
+    fine, picks = fl.fine_posteriors(), []
+    for f, t in zip(fine, SHARP_NODES):  # all mass on the fine point nearest (-3, 1) m off the truth
+        j = int(np.argmin(np.linalg.norm(f.points - (np.array(t) + [-3.0, 1.0]), axis=1)))
+        f.weights = np.eye(len(f.points))[j]
+        picks.append(f.points[j])
+    assert np.linalg.norm(fl.cand[:, None] - np.array(picks)[None], axis=2).min() > 2  # no coarse candidate
+    monkeypatch.setattr(fl, "_refine", lambda *a: fine)
+    rates, _ = fl.update()
+    nodes = sharp.nodes_xy.copy()
+    nodes[fl.unknown] = picks
+    for u in range(fleet.n):
+        want = step_rates(World.from_scenario(sharp.for_uav(u), nodes_xy=nodes, channel=_Line(line, sigma),
+                                              uav_map=True))
+        assert np.allclose(rates[u], want, rtol=2e-3, atol=1e-9)
+    assert np.allclose(fl.estimates()[fl.unknown], picks)
+
+
+def test_fine_config_is_checked(duo):
+    with pytest.raises(LearningError, match="fine: needs integers sub"):
+        FineConfig(sub=0)
+    with pytest.raises(LearningError, match="fine: a FineConfig or None"):
+        FleetLearner(duo, Fleet.from_scenario(duo), fine=True)

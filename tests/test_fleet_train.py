@@ -36,9 +36,9 @@ def tiny_fleet():
                   {"position": [100.0, 90.0]}]}, origin="tiny fleet")
 
 
-def cfg():
+def cfg(**model):
     return parse_settings({"dqn": {"hidden": [32, 32], "learning_starts": 16, "batch_size": 16},
-                           "model": {"sim_episodes": 20}})
+                           "model": {"sim_schedule": "fixed", "sim_episodes": 16, **model}})
 
 
 @pytest.fixture(scope="module")
@@ -77,7 +77,7 @@ def test_planning_learns_where_the_unknown_nodes_are(sc):
     assert res.curve[-1]["score"] >= 0.9
 
 
-@pytest.mark.parametrize("method", ["fleet-model-aided-dp"])
+@pytest.mark.parametrize("method", FLEET_METHODS)
 def test_same_seed_same_run_and_resume_equals_unbroken(sc, method, tmp_path):
     a = train(sc, method, 4, 3, cfg())
     b = train(sc, method, 4, 3, cfg())
@@ -102,3 +102,12 @@ def test_fleet_runs_refuse_what_they_do_not_read(sc, tmp_path):
     (tmp_path / "bad" / "checkpoint.pt").write_bytes(b"not a checkpoint")
     with pytest.raises(SkyharvestError, match=r"refused, not a data-only fleet checkpoint"):
         train(sc, "fleet-model-aided-dp", 0, 2, cfg(), out=tmp_path / "bad", resume=True)
+
+
+def test_in_flight_learner_settings_reach_the_fleet_learner(sc):
+    """model.in_flight_grid_m is the fleet learner's candidate grid (one setting, both learners)."""
+    from skyharvest.agents.fleet_train import FleetRunContext, FleetWorldModel
+
+    fine = FleetWorldModel(FleetRunContext(sc, 0, cfg(in_flight_grid_m=10.0))).learner
+    coarse = FleetWorldModel(FleetRunContext(sc, 0, cfg(in_flight_grid_m=25.0))).learner
+    assert fine.grid_m == 10.0 and coarse.grid_m == 25.0

@@ -13,6 +13,7 @@ import numpy as np  # noqa: E402
 from matplotlib.collections import PatchCollection  # noqa: E402
 from matplotlib.patches import Rectangle  # noqa: E402
 from matplotlib.text import Text  # noqa: E402
+from matplotlib.transforms import offset_copy  # noqa: E402
 
 from ._io import atomic_write  # noqa: E402
 
@@ -202,8 +203,13 @@ def fleet_figure(fleet, trajectories, estimates=None, title: str | None = None, 
     for u, traj in enumerate(trajectories):
         w = fleet.worlds[u]
         draw_trajectory(ax, traj, label=f"UAV {u} ({w.altitude:g} m)", color=FLEET_COLORS[u % len(FLEET_COLORS)])
-    ax.set_title(title or "fleet")
-    ax.legend(loc="upper right", fontsize=8, framealpha=0.9)
+    ax.set_title(title or "fleet", fontsize=10)
+    # every UAV draws its own start and end markers: one legend entry each, below the map (not over a trajectory)
+    handles, labels = ax.get_legend_handles_labels()
+    unique = dict(zip(labels, handles))
+    below = offset_copy(ax.transAxes, fig=fig, y=-34, units="points")  # clear of the tick labels and x label
+    ax.legend(unique.values(), unique.keys(), loc="upper center", bbox_to_anchor=(0.5, 0.0), bbox_transform=below,
+              ncol=2, fontsize=8, framealpha=0.9)
     fig.tight_layout()
     place_hover_labels(ax)
     return fig

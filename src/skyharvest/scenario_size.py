@@ -11,7 +11,7 @@ import math
 from .limits import MAX_CELLS, MAX_CITY_EXTENT_M, MAX_LATTICE_CELLS, MAX_PLAN_STATES, MAX_SAMPLE_LINKS
 
 
-def size_problem(spec: ScenarioSpec, size: tuple[float, float]) -> str | None:
+def size_problem(spec, size: tuple[float, float]) -> str | None:
     """What the scenario would allocate over a city of ``size`` metres, against the limits: "key: reason",
     or None. Upper bounds computed from the numbers alone, before any table is built."""
     lx, ly = size
@@ -25,7 +25,7 @@ def size_problem(spec: ScenarioSpec, size: tuple[float, float]) -> str | None:
     return _radio_map_problem(spec, uavs[0], size)
 
 
-def _uav_size_problem(spec: ScenarioSpec, u: UavSpec, size: tuple[float, float]) -> str | None:
+def _uav_size_problem(spec, u, size: tuple[float, float]) -> str | None:
     """One UAV's lattice, planning and link tables against the limits: "key: reason" (key inside the UAV)."""
     lx, ly = size
     positions = (math.floor(lx / u.step) + 1) * (math.floor(ly / u.step) + 1)
@@ -43,7 +43,7 @@ def _uav_size_problem(spec: ScenarioSpec, u: UavSpec, size: tuple[float, float])
     return None
 
 
-def _radio_map_problem(spec: ScenarioSpec, u: UavSpec, size: tuple[float, float]) -> str | None:
+def _radio_map_problem(spec, u, size: tuple[float, float]) -> str | None:
     lx, ly = size
     if spec.channel.model == "raytraced":
         from .raytracing import margin_cells

@@ -16,9 +16,7 @@ from pydantic import (BaseModel, ConfigDict, Discriminator, Field, Tag, Validati
                       model_validator)
 
 from .scenario_size import size_problem  # noqa: F401 (re-exported: scenario.py, the suite)
-from .limits import (MAX_ABS_DB, MAX_BATTERY_STEPS, MAX_BUILDING_HEIGHT_M, MAX_BUILDINGS, MAX_CELLS, MAX_CITY_EXTENT_M, MAX_COORDINATE_M,
-                     MAX_LATTICE_CELLS, MAX_NODES, MAX_PLAN_STATES, MAX_SAMPLE_LINKS, MAX_SAMPLES_PER_STEP,
-                     MAX_SIGMA_DB, MAX_UAVS, MIN_LENGTH_M)
+from .limits import (MAX_ABS_DB, MAX_BATTERY_STEPS, MAX_BUILDING_HEIGHT_M, MAX_BUILDINGS, MAX_CITY_EXTENT_M, MAX_COORDINATE_M, MAX_NODES, MAX_SAMPLES_PER_STEP, MAX_SIGMA_DB, MAX_UAVS, MIN_LENGTH_M)
 
 CHANNEL_MODELS = ("segmented", "raytraced")
 

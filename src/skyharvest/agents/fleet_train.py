@@ -86,13 +86,17 @@ class FleetWorldModel:
 
     def __init__(self, ctx: FleetRunContext):
         from ..learn.fleet_learner import FleetLearner
+        from ..learn.in_flight import InFlightConfig
         from ..learn.log import MeasurementLog
-        from ..learn.priors import ChannelPrior
+        from .replanning import _prior
 
         self.ctx = ctx
         sc = ctx.scenario
+        m = ctx.cfg.model  # the in-flight learner's settings, as for one UAV
         self.logs = [MeasurementLog.for_scenario(sc.for_uav(u)) for u in range(ctx.fleet.n)]
-        self.learner = FleetLearner(sc, ctx.fleet, prior=ChannelPrior())
+        self.learner = FleetLearner(sc, ctx.fleet, prior=_prior(ctx),
+                                    config=InFlightConfig(m.in_flight_grid_m, m.in_flight_model_error_db,
+                                                          m.in_flight_tempering))
         self.learned_fleet = None
         self.posteriors = None
 
@@ -192,6 +196,39 @@ class FleetModelAidedPlanning:
         self.plan, self.info = d["plan"], dict(d["info"])
 
 
+class FleetLearnedDQN:
+    """Method fleet-model-aided-dqn: the shared-parameter multi-agent DQN (``fleet_dqn.FleetModelAidedDQN``)
+    trained mostly in the fleet learned from every UAV's measurements (``FleetWorldModel``)."""
+
+    def __init__(self, ctx: FleetRunContext):
+        from .fleet_dqn import FleetModelAidedDQN
+
+        self.world_model = FleetWorldModel(ctx)
+        self.dqn = FleetModelAidedDQN(ctx, learned_fleet=self.world_model.learn, log_step=self.world_model.log_step)
+
+    def real_episode(self, e: int) -> None:
+        self.dqn.real_episode(e)
+
+    def evaluation_actions(self):
+        return self.dqn.evaluation_actions()
+
+    def episode_info(self) -> dict:
+        return self.dqn.episode_info()
+
+    def localization_error(self):
+        return self.world_model.localization_error()
+
+    def estimated_positions(self):
+        return self.world_model.estimated_positions()
+
+    def state_dict(self) -> dict:
+        return {"dqn": self.dqn.state_dict(), **self.world_model.state_dict()}
+
+    def load_state_dict(self, d: dict) -> None:
+        self.world_model.load_state_dict(d)
+        self.dqn.load_state_dict(d["dqn"])
+
+
 @dataclass
 class FleetRunResult:
     """One fleet run: the score after every real episode and what it flew; the yardstick it is scored by."""
@@ -240,10 +277,10 @@ def train_fleet(scenario, method: str, seed: int, real_episodes: int, cfg: Train
     ckpt = out / "checkpoint.pt" if out is not None else None
     if out is not None:
         check_out_dir(out, resume)
-    torch.set_num_threads(cfg.torch_threads)
     t0 = time.perf_counter()
     ctx = FleetRunContext(scenario, seed, cfg)
     runner = spec.build(ctx)
+    torch.set_num_threads(cfg.torch_threads)  # after the fleet's first numba kernels, which reset torch's pool
     result = FleetRunResult(method, seed, ctx.optimum, ctx.plan.upper_bound, ctx.plan.exact,
                             scenario=scenario.source, config=cfg.to_dict())
     done, elapsed0 = 0, 0.0
@@ -262,8 +299,8 @@ def train_fleet(scenario, method: str, seed: int, real_episodes: int, cfg: Train
                                f"{e} (one expected): a bug in the method")
         ev = _score(ctx.fleet, runner.evaluation_actions(), ctx.optimum)
         flown = _score(ctx.fleet, ctx.flown, ctx.optimum)
-        result.localization_error_m = runner.localization_error()
-        result.estimated_positions = runner.estimated_positions()
+        result.localization_error_m = getattr(runner, "localization_error", lambda: None)()
+        result.estimated_positions = getattr(runner, "estimated_positions", lambda: None)()
         entry = {"real_episodes": e, **ev, "localization_error_m": result.localization_error_m,
                  "flown_actions": flown["actions"], "flown_expected_data": flown["expected_data"],
                  "flown_score": flown["score"]}

@@ -124,7 +124,7 @@ for _s in (
     MethodSpec("fleet-model-aided-dp", "fleet: model-aided planning (best joint plan on the learned world)",
                "tab:purple", True, _lazy(".fleet_train:FleetModelAidedPlanning"), fleet=True),
     MethodSpec("fleet-model-aided-dqn", "fleet: model-aided multi-agent DQN (shared parameters, learned world)",
-               "tab:red", True, _lazy(".fleet_dqn:FleetModelAidedDQN"), fleet=True),
+               "tab:red", True, _lazy(".fleet_train:FleetLearnedDQN"), fleet=True),
     MethodSpec("fleet-iql", "fleet: independent DQN per UAV, real episodes only (the peers' IQL)", "tab:blue",
                False, _lazy(".fleet_dqn:FleetIQL"), fleet=True),
 ):

@@ -15,9 +15,11 @@ def _add_train(sub) -> None:
 
     p = sub.add_parser(
         "train",
-        help="train one method for E real episodes, scored after each against the exact optimum",
+        help="train one method for E real episodes, scored after each against the exact optimum (a fleet: the "
+        "best-known joint plan)",
         description="Train one method on a scenario. After every real episode the greedy policy's flight is "
-        "scored by its expected data in the true world over the DP optimum (docs/model.md section 8), and so is "
+        "scored by its expected data in the true world over the DP optimum (docs/model.md section 8; for a fleet, "
+        "[[uavs]], over the best-known joint plan, section 15, with a fleet-* method), and so is "
         "the flight the episode flew (each curve point's flown_score and flown_actions). With --out, "
         "the run is checkpointed atomically after each real episode and --resume continues it.",
     )

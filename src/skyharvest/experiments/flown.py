@@ -7,6 +7,9 @@ the greedy flight after it. A run's cumulative after n flights is the sum of its
 ``flown_expected_data`` over episodes 1..n divided by n x its optimum; runs of several scenarios are
 comparable because each is over its own optimum. Summaries written before flights were scored carry no
 flown data: they are left out of these columns, with a note.
+
+A fleet run's curve (docs/model.md section 15) is read the same way: each flight is the joint flight of all
+its UAVs (``flown_expected_data``: the fleet's expected data), and its optimum is the best-known joint plan.
 """
 
 from __future__ import annotations
@@ -73,7 +76,7 @@ def flown_markdown(frame, runs: list[dict]) -> tuple[str, list[str]]:
     head = " | ".join(f"cumulative, N = {n} (mean [IQR]) | regret, N = {n}" for n in HORIZONS)
     lines = ["", "### What the real flights collected", "",
              "Per run, the expected data (in the true world) of the flights flown in real episodes 1..N over "
-             "N x the optimum; over every scenario and seed; regret = 1 − cumulative.", "",
+             "N x the optimum; over every scenario and seed; regret = 1 − cumulative." + _fleet_sentence(runs), "",
              f"| method | runs | first flight flown score (median [IQR]) | {head} |",
              "|---|---:|---:|" + "---:|---:|" * len(HORIZONS)]
     short = []
@@ -98,6 +101,14 @@ def flown_markdown(frame, runs: list[dict]) -> tuple[str, list[str]]:
                      f"older version) left out of the flown columns and cumulative_data.png: {shown}")
     lines += [""] + [f"Note: {n}." for n in short]
     return "\n".join(lines).rstrip("\n") + "\n", notes
+
+
+def _fleet_sentence(runs: list[dict]) -> str:
+    """What a flight and the optimum are for the fleet runs among ``runs`` (empty if there are none)."""
+    if not any(r.get("fleet") is True for r in runs):
+        return ""
+    return (" For a fleet a flight is the joint flight of all its UAVs, and the optimum is the best-known joint "
+            "plan (exact only where the fleet table says so).")
 
 
 def figure_cumulative(runs: list[dict], order: list[str]):
@@ -125,7 +136,10 @@ def figure_cumulative(runs: list[dict], order: list[str]):
         ax.plot(x, med, color=c, lw=2, marker="o" if e <= 20 else None, ms=3,
                 label=f"{registry.label(method)} ({len(cums)} run{'s' if len(cums) > 1 else ''})")
         ax.fill_between(x, q1, q3, color=c, alpha=0.2, lw=0)
-    ax.axhline(1.0, color="k", ls="--", lw=1.2, label="optimum (DP) every flight")
+    kinds = {r.get("fleet") is True for r in runs}  # a fleet's optimum is its best-known joint plan
+    ref = ("optimum (DP)" if True not in kinds else "best-known joint plan" if kinds == {True}
+           else "optimum (DP) / best-known joint plan (fleets)")
+    ax.axhline(1.0, color="k", ls="--", lw=1.2, label=f"{ref} every flight")
     ax.axhline(0.95, color="gray", ls=":", lw=1, label="95 %")
     if longest > 20:
         ax.set_xscale("log")

@@ -7,11 +7,14 @@ the field. Names that become paths (run ids, scenario tags, methods) are safe na
 no separator, no ``..``, no control character. This module is also the one place that derives those
 names (``scenario_tag``, ``run_id_of``) and the figure inputs a summary stores (``figure_inputs``), so
 that ``report`` never has to rebuild the scenario a summary names.
+
+A fleet run's summary (docs/model.md section 15) is checked as strictly: ``FLEET_KEYS`` (its UAV count and
+its yardstick: the best-known joint plan = ``optimum``, an upper bound, ``exact``), every action list one
+list per UAV, scores up to upper bound / best-known, and figure inputs per UAV (``FLEET_FIGURE_KEYS``).
 """
 
 from __future__ import annotations
 
-import math
 import re
 from pathlib import Path
 
@@ -19,25 +22,15 @@ from .. import limits
 from .._io import read_json_object
 from ..agents.evaluate import FLOWN_KEYS
 from ..errors import SkyharvestError
+from .checks import (MAX_DISTANCE_M, MAX_NAME, MAX_TEXT, _UNSAFE_CHAR, _Check,  # noqa: F401 (re-exported)
+                     is_safe_name)
 
 MAX_SCORE = 1.5  # a score is expected data over the exact optimum: above 1 only by rounding; 1.5 is a typo
-MAX_NAME = 160  # characters of a safe name (run ids are file names: well under the 255 bytes of a name)
-MAX_TEXT = 4096  # characters of a scenario argument or another free-text field shown in a table
 MAX_STEPS = 2 * limits.MAX_BATTERY_STEPS  # actions of one flight (hovering costs half a move)
-MAX_DISTANCE_M = 3 * limits.MAX_COORDINATE_M  # a localization error
 MAX_DATA = 1e12  # expected data, bits/s/Hz
 MAX_SECONDS = 1e9
 MAX_SEED = 2**63 - 1
 MANIFEST_VERSION = 1
-
-_SAFE = re.compile(r"[\w][\w .+,=@-]*")  # a letter or digit first (no hidden file), Unicode letters allowed
-_UNSAFE_CHAR = re.compile(r"[^\w .+,=@-]")
-
-
-def is_safe_name(name) -> bool:
-    return (isinstance(name, str) and 0 < len(name) <= MAX_NAME and _SAFE.fullmatch(name) is not None
-            and ".." not in name and not name.endswith((" ", ".")))
-
 
 def safe_name(text: str) -> str:
     """``text`` made a safe name: every other character becomes ``_``, ``..`` becomes ``_``."""
@@ -59,93 +52,14 @@ def run_id_of(scenario: str, method: str, seed: int) -> str:
     return f"{scenario_tag(scenario)}__{method}__seed{seed}"
 
 
-# ---- field checks -------------------------------------------------------------------------------------
-def _show(v) -> str:
-    text = repr(v)
-    return text if len(text) <= 40 else text[:37] + "..."
-
-
-class _Check:
-    """Raises one line ``{path}: not a valid {what}: {field}: {problem} (got {value})``."""
-
-    def __init__(self, where, what: str):
-        self.where, self.what = str(where), what
-
-    def fail(self, field: str, problem: str, value=None, show: bool = True):
-        got = f" (got {_show(value)})" if show else ""
-        raise SkyharvestError(f"{self.where}: not a valid {self.what}: {field}: {problem}{got}")
-
-    def obj(self, d, field: str, required: tuple = (), optional: tuple | None = None) -> dict:
-        if not isinstance(d, dict):
-            self.fail(field, "must be a JSON object", d)
-        for k in required:
-            if k not in d:
-                self.fail(f"{field}.{k}" if field else k, "missing", show=False)
-        if optional is not None:
-            extra = sorted(set(d) - set(required) - set(optional))
-            if extra:
-                self.fail(f"{field}.{extra[0]}" if field else extra[0], "unknown key", show=False)
-        return d
-
-    def integer(self, v, field: str, lo: int, hi: int) -> int:
-        if isinstance(v, bool) or not isinstance(v, int):
-            self.fail(field, "must be a whole number", v)
-        if not lo <= v <= hi:
-            self.fail(field, f"must be in [{lo}, {hi}]", v)
-        return v
-
-    def number(self, v, field: str, lo: float, hi: float) -> float:
-        if isinstance(v, bool) or not isinstance(v, (int, float)):
-            self.fail(field, "must be a number", v)
-        try:
-            v = float(v)
-        except OverflowError:  # an integer beyond any float
-            self.fail(field, f"must be a finite number in [{lo:g}, {hi:g}]", v)
-        if not math.isfinite(v) or not lo <= v <= hi:
-            self.fail(field, f"must be a finite number in [{lo:g}, {hi:g}]", v)
-        return v
-
-    def text(self, v, field: str, max_len: int = MAX_TEXT) -> str:
-        if not isinstance(v, str):
-            self.fail(field, "must be a string", v)
-        if not v or len(v) > max_len or any(ord(c) < 32 or ord(c) == 127 for c in v):
-            self.fail(field, f"must be one line of 1 to {max_len} characters", v)
-        return v
-
-    def name(self, v, field: str) -> str:
-        if not is_safe_name(v):
-            self.fail(field, "must be a safe name (letters, digits, ' ._+,=@-'; no path, no '..')", v)
-        return v
-
-    def array(self, v, field: str, max_len: int, min_len: int = 0) -> list:
-        if not isinstance(v, list):
-            self.fail(field, "must be a list", v)
-        if not min_len <= len(v) <= max_len:
-            self.fail(field, f"must hold {min_len} to {max_len} entries", len(v))
-        return v
-
-    def points(self, v, field: str, max_len: int, min_len: int = 0, lo=None, hi=None) -> list:
-        """A list of [x, y] within [lo, hi] (default: the coordinate limit)."""
-        lo = (-limits.MAX_COORDINATE_M,) * 2 if lo is None else lo
-        hi = (limits.MAX_COORDINATE_M,) * 2 if hi is None else hi
-        for i, p in enumerate(self.array(v, field, max_len, min_len)):
-            self.array(p, f"{field}[{i}]", 2, 2)
-            for k in range(2):
-                self.number(p[k], f"{field}[{i}][{k}]", lo[k], hi[k])
-        return v
-
-    def distances(self, v, field: str) -> list | None:
-        if v is None:
-            return None
-        for i, x in enumerate(self.array(v, field, limits.MAX_NODES)):
-            self.number(x, f"{field}[{i}]", 0.0, MAX_DISTANCE_M)
-        return v
-
-
 # ---- run summary ----------------------------------------------------------------------------------------
 SUMMARY_KEYS = ("status", "run_id", "scenario_arg", "method", "seed", "optimum", "real_episodes_to_95", "curve",
                 "seconds")
 FIGURE_KEYS = ("city_size", "city_boxes", "nodes_xy", "known", "trajectory")
+# a fleet's summary (docs/model.md section 15): scored over the best-known joint plan, one action list per UAV
+FLEET_KEYS = ("fleet", "uavs", "best_expected_data", "upper_bound", "exact")
+FLEET_FIGURE_KEYS = ("city_size", "city_boxes", "nodes_xy", "known", "trajectories", "altitudes")
+ROUNDING = 1e-9  # relative: a flight's data recomputed in another order than its yardstick's
 
 
 def check_run_summary(d, path) -> dict:
@@ -168,15 +82,20 @@ def check_run_summary(d, path) -> dict:
         c.fail("run_id", "does not match the file name", d["run_id"])
     c.number(d["optimum"], "optimum", 1e-300, MAX_DATA)
     c.number(d["seconds"], "seconds", 0.0, MAX_SECONDS)
+    fleet = _check_fleet(c, d)
     curve = c.array(d["curve"], "curve", limits.MAX_ITERATIONS, 1)
     flown = isinstance(curve[0], dict) and any(k in curve[0] for k in FLOWN_KEYS)
+    if fleet is not None and not flown:
+        c.fail("curve[0].flown_actions", "missing (a fleet summary stores every flight)", show=False)
     for i, e in enumerate(curve):
         f = f"curve[{i}]"
         c.obj(e, f, ("real_episodes", "score", "expected_data", "actions"))
         if c.integer(e["real_episodes"], f"{f}.real_episodes", 1, limits.MAX_ITERATIONS) != i + 1:
             c.fail(f"{f}.real_episodes", f"must be {i + 1} (episodes 1, 2, ... in order)", e["real_episodes"])
-        _check_flight(c, e, f, d["optimum"], "", min_steps=0)  # the greedy flight after the episode
-        _check_flown(c, e, f, d["optimum"], flown)
+        _check_flight(c, e, f, d["optimum"], "", min_steps=0, fleet=fleet)  # the greedy flight after the episode
+        _check_flown(c, e, f, d["optimum"], flown, fleet)
+        if fleet is not None and "planned_expected_data" in e:
+            c.number(e["planned_expected_data"], f"{f}.planned_expected_data", 0.0, MAX_DATA)
         c.distances(e.get("localization_error_m"), f"{f}.localization_error_m")
     to95 = real_episodes_to([e["score"] for e in curve], 0.95)
     if d["real_episodes_to_95"] != to95 or isinstance(d["real_episodes_to_95"], bool):
@@ -188,11 +107,50 @@ def check_run_summary(d, path) -> dict:
     if est is not None:
         c.points(est, "estimated_positions", limits.MAX_NODES, 1)
     if d.get("figure") is not None:
-        _check_figure(c, d["figure"], est)
+        if fleet is None:
+            _check_figure(c, d["figure"], est)
+        else:
+            _check_fleet_figure(c, d["figure"], est, fleet, curve[-1]["actions"])
     return d
 
 
-def _check_flown(c: _Check, e: dict, f: str, optimum: float, stored: bool) -> None:
+def _check_fleet(c: _Check, d: dict) -> dict | None:
+    """A fleet summary's yardstick (None for one UAV, whose summary has none of ``FLEET_KEYS``): the number of
+    UAVs, the best-known plan (= ``optimum``, what every score is over), an upper bound at least that, and
+    ``exact`` only where the bound meets the plan. Returns {"uavs", "max_score"}: no safe joint flight
+    exceeds the bound, so no score exceeds upper_bound / best_expected_data."""
+    from ..agents import registry
+
+    known = d["method"] in registry.names()
+    if "fleet" not in d or d["fleet"] is False:
+        if known and registry.spec(d["method"]).fleet:
+            c.fail("fleet", f"{'missing' if 'fleet' not in d else 'must be true'}: {d['method']} is a fleet method "
+                   "(a fleet summary has fleet: true)", show=False)
+        extra = [k for k in FLEET_KEYS[1:] if k in d]
+        if extra:
+            c.fail(extra[0], "only in a fleet summary (fleet: true)", show=False)
+        return None
+    if d["fleet"] is not True:
+        c.fail("fleet", "must be true or false", d["fleet"])
+    if known and not registry.spec(d["method"]).fleet:
+        c.fail("method", "is not a fleet method (a fleet summary is a fleet method's)", d["method"])
+    c.obj(d, "", FLEET_KEYS)
+    n = c.integer(d["uavs"], "uavs", 1, limits.MAX_UAVS)
+    best = c.number(d["best_expected_data"], "best_expected_data", 1e-300, MAX_DATA)
+    if best != d["optimum"]:
+        c.fail("best_expected_data", "must be the optimum (every score is over the best-known joint plan)", best)
+    bound = c.number(d["upper_bound"], "upper_bound", 0.0, MAX_DATA)
+    if bound < best * (1 - ROUNDING):
+        c.fail("upper_bound", f"must be at least best_expected_data ({best:g})", bound)
+    if not isinstance(d["exact"], bool):
+        c.fail("exact", "must be true or false", d["exact"])
+    if d["exact"] and bound > best * (1 + 1e-6):
+        c.fail("exact", f"must be false: the upper bound ({bound:g}) is above the best-known plan ({best:g})",
+               d["exact"])
+    return {"uavs": n, "max_score": bound / best * (1 + ROUNDING)}
+
+
+def _check_flown(c: _Check, e: dict, f: str, optimum: float, stored: bool, fleet: dict | None = None) -> None:
     """The flight a curve point's real episode flew: every one of ``FLOWN_KEYS`` in every point, or (a
     summary written before flights were scored) none in any."""
     if not stored:
@@ -204,21 +162,55 @@ def _check_flown(c: _Check, e: dict, f: str, optimum: float, stored: bool) -> No
     for k in FLOWN_KEYS:
         if k not in e:
             c.fail(f"{f}.{k}", "missing", show=False)
-    _check_flight(c, e, f, optimum, "flown_", min_steps=1)
+    _check_flight(c, e, f, optimum, "flown_", min_steps=1, fleet=fleet)
 
 
-def _check_flight(c: _Check, e: dict, f: str, optimum: float, prefix: str, min_steps: int) -> None:
-    """``{prefix}actions`` (actions 0..4), ``{prefix}score`` and ``{prefix}expected_data`` = score x optimum."""
-    for j, a in enumerate(c.array(e[f"{prefix}actions"], f"{f}.{prefix}actions", MAX_STEPS, min_steps)):
-        c.integer(a, f"{f}.{prefix}actions[{j}]", 0, 4)
-    c.number(e[f"{prefix}score"], f"{f}.{prefix}score", 0.0, MAX_SCORE)
+def _check_flight(c: _Check, e: dict, f: str, optimum: float, prefix: str, min_steps: int,
+                  fleet: dict | None = None) -> None:
+    """``{prefix}actions`` (actions 0..4; for a fleet one such list per UAV), ``{prefix}score`` and
+    ``{prefix}expected_data`` = score x optimum."""
+    field = f"{f}.{prefix}actions"
+    if fleet is None:
+        _check_actions(c, e[f"{prefix}actions"], field, min_steps)
+    else:
+        joint = c.array(e[f"{prefix}actions"], field, limits.MAX_UAVS)
+        if len(joint) != fleet["uavs"]:
+            c.fail(field, f"must hold one action list per UAV ({fleet['uavs']})", len(joint))
+        for u, acts in enumerate(joint):
+            _check_actions(c, acts, f"{field}[{u}]", min_steps)
+    hi = MAX_SCORE if fleet is None else fleet["max_score"]
+    c.number(e[f"{prefix}score"], f"{f}.{prefix}score", 0.0, hi)
     c.number(e[f"{prefix}expected_data"], f"{f}.{prefix}expected_data", 0.0, MAX_DATA)
     if abs(e[f"{prefix}expected_data"] - e[f"{prefix}score"] * optimum) > 1e-6 * max(1.0, optimum):
         c.fail(f"{f}.{prefix}expected_data", f"must be {prefix}score x optimum", e[f"{prefix}expected_data"])
 
 
+def _check_actions(c: _Check, acts, field: str, min_steps: int) -> None:
+    for j, a in enumerate(c.array(acts, field, MAX_STEPS, min_steps)):
+        c.integer(a, f"{field}[{j}]", 0, 4)
+
+
 def _check_figure(c: _Check, f, est) -> None:
     c.obj(f, "figure", FIGURE_KEYS, FIGURE_KEYS)
+    size = _check_figure_world(c, f, est)
+    c.points(f["trajectory"], "figure.trajectory", MAX_STEPS + 1, 1, (0.0, 0.0), tuple(size))
+
+
+def _check_fleet_figure(c: _Check, f, est, fleet: dict, actions: list) -> None:
+    """A fleet's figure inputs: the world, and per UAV its altitude and the positions of the final joint
+    flight (its start, then one position per action of ``actions``, the last curve point's)."""
+    c.obj(f, "figure", FLEET_FIGURE_KEYS, FLEET_FIGURE_KEYS)
+    size = _check_figure_world(c, f, est)
+    n = fleet["uavs"]
+    for i, a in enumerate(c.array(f["altitudes"], "figure.altitudes", n, n)):
+        c.number(a, f"figure.altitudes[{i}]", limits.MIN_LENGTH_M, limits.MAX_COORDINATE_M)
+    for u, t in enumerate(c.array(f["trajectories"], "figure.trajectories", n, n)):
+        steps = len(actions[u]) + 1
+        c.points(t, f"figure.trajectories[{u}]", steps, steps, (0.0, 0.0), tuple(size))
+
+
+def _check_figure_world(c: _Check, f: dict, est) -> list:
+    """The figure's city and nodes (one UAV or a fleet); returns the city's size."""
     size = c.array(f["city_size"], "figure.city_size", 2, 2)
     for k in range(2):
         c.number(size[k], f"figure.city_size[{k}]", limits.MIN_LENGTH_M, limits.MAX_CITY_EXTENT_M)
@@ -236,7 +228,7 @@ def _check_figure(c: _Check, f, est) -> None:
             c.fail(f"figure.known[{i}]", "must be true or false", k)
     if est is not None and len(est) != len(nodes):
         c.fail("estimated_positions", f"must hold one position per node ({len(nodes)})", len(est))
-    c.points(f["trajectory"], "figure.trajectory", MAX_STEPS + 1, 1, (0.0, 0.0), tuple(size))
+    return size
 
 
 def load_run_summary(path) -> dict:
@@ -244,22 +236,36 @@ def load_run_summary(path) -> dict:
 
 
 def figure_inputs(scenario, actions) -> dict:
-    """What Fig. 2 draws, stored in a run summary: the city, the true nodes, the flown positions."""
+    """What Fig. 2 draws, stored in a run summary: the city, the true nodes, the flown positions. For a fleet
+    (``scenario.is_fleet``; ``actions`` one list per UAV) every UAV's positions and altitude instead."""
+    import numpy as np
+
+    city = scenario.city
+    out = {"city_size": [float(x) for x in city.size], "city_boxes": np.asarray(city.boxes, float).tolist(),
+           "nodes_xy": scenario.nodes_xy.tolist(), "known": [bool(k) for k in scenario.known]}
+    if not scenario.is_fleet:
+        return {**out, "trajectory": _positions(scenario, scenario.uav, actions)}
+    if not isinstance(actions, (list, tuple)) or len(actions) != len(scenario.uavs):
+        raise SkyharvestError(f"{scenario.source}: a stored joint flight must hold one action list per UAV "
+                              f"({len(scenario.uavs)})")
+    return {**out, "trajectories": [_positions(scenario, u, a) for u, a in zip(scenario.uavs, actions)],
+            "altitudes": [float(u.altitude) for u in scenario.uavs]}
+
+
+def _positions(scenario, uav, actions) -> list:
+    """The lattice positions of ``uav`` flying ``actions`` from its start, the start included."""
     import numpy as np
 
     from ..world import Lattice
 
-    u, city = scenario.uav, scenario.city
-    lat = Lattice(tuple(u.start), tuple(u.end), u.step, city.size)
+    lat = Lattice(tuple(uav.start), tuple(uav.end), uav.step, scenario.city.size)
     p, path = lat.start_index, [lat.start_index]
     for a in actions:
         p = int(lat.neighbor[p, a])
         if p < 0:
             raise SkyharvestError(f"{scenario.source}: a stored flight leaves the lattice")
         path.append(p)
-    return {"city_size": [float(x) for x in city.size], "city_boxes": np.asarray(city.boxes, float).tolist(),
-            "nodes_xy": scenario.nodes_xy.tolist(), "known": [bool(k) for k in scenario.known],
-            "trajectory": lat.positions[np.array(path)].tolist()}
+    return lat.positions[np.array(path)].tolist()
 
 
 # ---- error record ---------------------------------------------------------------------------------------

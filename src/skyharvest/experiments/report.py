@@ -13,6 +13,11 @@ report never loads the scenario a summary names. A summary written before those 
 reports (tables, Fig. 1, localization); its Fig. 2 is rebuilt only for a builtin scenario, otherwise it is
 skipped with a note (in ``summary.md`` and in ``notes``), unless ``rebuild_figures`` asks to load the
 scenario file the summary names (a folder you trust).
+
+A fleet run (docs/model.md section 15) is scored over the best-known joint plan, which is the optimum only
+where ``exact``: the table marks its rows (†) and lists every fleet scenario's best-known value, upper bound
+and exactness (also columns of summary.csv and curves.csv, present only in a sweep with a fleet run); its
+Fig. 2 draws each UAV's final trajectory in its own colour (``plotting.fleet_figure``).
 """
 
 from __future__ import annotations
@@ -61,8 +66,30 @@ def curves_frame(runs: list[dict]):
                          "expected_data": c["expected_data"], "optimum": r["optimum"],
                          "flown_score": c.get("flown_score", np.nan),
                          "localization_error_median_m": float(np.median(err)) if err else np.nan,
-                         "localization_error_max_m": float(np.max(err)) if err else np.nan})
-    return pd.DataFrame(rows)
+                         "localization_error_max_m": float(np.max(err)) if err else np.nan,
+                         **_yardstick(r)})
+    return _fleet_columns(pd.DataFrame(rows), runs, ("fleet", "upper_bound"))
+
+
+def is_fleet(run: dict) -> bool:
+    return run.get("fleet") is True
+
+
+def _yardstick(run: dict) -> dict:
+    """A run's fleet columns: what its scores are over (docs/model.md section 15); missing for one UAV."""
+    if not is_fleet(run):
+        return {"fleet": False, "uavs": np.nan, "best_expected_data": np.nan, "upper_bound": np.nan,
+                "exact": np.nan}
+    return {"fleet": True, "uavs": run["uavs"] if "uavs" in run else len(run["curve"][0]["actions"]),
+            "best_expected_data": run["best_expected_data"], "upper_bound": run["upper_bound"],
+            "exact": run["exact"]}
+
+
+def _fleet_columns(frame, runs: list[dict], keep: tuple):
+    """``frame`` with the fleet columns of ``keep`` where a run is a fleet's, without any where none is."""
+    drop = [k for k in ("fleet", "uavs", "best_expected_data", "upper_bound", "exact")
+            if k in frame.columns and (k not in keep or not any(is_fleet(r) for r in runs))]
+    return frame.drop(columns=drop)
 
 
 def summary_frame(runs: list[dict]):
@@ -92,8 +119,9 @@ def summary_frame(runs: list[dict]):
             "final_score_q75": float(np.percentile(final, 75)), "final_score_min": float(final.min()),
             "final_localization_error_median_m": float(np.median(loc)) if loc else np.nan,
             "seconds_median": float(np.median([r["seconds"] for r in rs])),
+            **_yardstick(min(rs, key=lambda r: r["seed"])),  # one yardstick per scenario: best_plan is seedless
         })
-    return pd.DataFrame(rows)
+    return _fleet_columns(pd.DataFrame(rows), runs, ("fleet", "uavs", "best_expected_data", "upper_bound", "exact"))
 
 
 def _median_censored(to95: np.ndarray, horizon: int) -> float:
@@ -114,13 +142,33 @@ def markdown_table(summary) -> str:
     lines = ["| scenario | method | runs | real episodes to 95 % (median [IQR]) | reached | "
              "final score (median [IQR]) | final loc. error (m) | time/run (s) |",
              "|---|---|---:|---:|---:|---:|---:|---:|"]
+    fleets = {}
     for r in summary.to_dict("records"):
         iqr = f" [{fmt(r['to95_q25'])}–{fmt(r['to95_q75'])}]" if np.isfinite(r["to95_q25"]) else ""
+        mark = ""
+        if r.get("fleet") is True:
+            fleets.setdefault(r["scenario"], r)
+            mark = " †"
         lines.append(
             f"| {r['scenario']} | {registry.label(r['method'])} | {r['runs']} | "
             f"{fmt(r['to95_median'])}{iqr} | {r['reached_95']}/{r['runs']} | "
-            f"{r['final_score_median']:.3f} [{r['final_score_q25']:.3f}–{r['final_score_q75']:.3f}] | "
+            f"{r['final_score_median']:.3f} [{r['final_score_q25']:.3f}–{r['final_score_q75']:.3f}]{mark} | "
             f"{fmt(r['final_localization_error_median_m'], 2)} | {fmt(r['seconds_median'], 1)} |")
+    return "\n".join(lines) + "\n" + fleet_markdown(fleets)
+
+
+def fleet_markdown(fleets: dict) -> str:
+    """The note and the yardstick table of the fleet scenarios (``{scenario: summary row}``); empty if none."""
+    if not fleets:
+        return ""
+    lines = ["", "† Fleet scenario (docs/model.md section 15): the score is the joint flight's expected data over "
+             "the best-known joint plan, which is the optimum only where exact is yes (elsewhere a score above 1 "
+             "is possible, up to upper bound / best-known); episodes to 95 % are over the same plan.", "",
+             "| fleet scenario | UAVs | best-known joint plan [bits/s/Hz] | upper bound [bits/s/Hz] | exact |",
+             "|---|---:|---:|---:|---|"]
+    for scenario, r in fleets.items():
+        lines.append(f"| {scenario} | {int(r['uavs'])} | {r['best_expected_data']:.4f} | {r['upper_bound']:.4f} | "
+                     f"{'yes' if r['exact'] else 'no'} |")
     return "\n".join(lines) + "\n"
 
 
@@ -133,6 +181,8 @@ def figure_curves(curves, scenario: str):
 
     df = curves[curves["scenario"] == scenario]
     opt = float(df["optimum"].iloc[0])
+    fleet = "fleet" in df.columns and bool(df["fleet"].iloc[0])
+    bound = float(df["upper_bound"].iloc[0]) if fleet else opt
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.6))
     for ax, col, scale in ((axes[0], "score", 1.0), (axes[1], "expected_data", 1.0)):
         for method in _order(set(df["method"])):
@@ -144,12 +194,17 @@ def figure_curves(curves, scenario: str):
             ax.plot(x, med * scale, color=c, lw=2, label=f"{registry.label(method)} (n={n})")
             ax.fill_between(x, q1 * scale, q3 * scale, color=c, alpha=0.2, lw=0)
         ref = 1.0 if col == "score" else opt
-        ax.axhline(ref, color="k", ls="--", lw=1.2, label="optimum (DP)")
+        what = "best-known joint plan" if fleet else "optimum"
+        name = ("optimum (DP)" if not fleet else "best-known joint plan"
+                + (" (exact optimum)" if bound <= opt * (1 + 1e-9) else ""))
+        ax.axhline(ref, color="k", ls="--", lw=1.2, label=name)
+        if bound > opt * (1 + 1e-9):  # a fleet whose plan is not proven optimal: where the optimum may lie
+            ax.axhline(bound / opt if col == "score" else bound, color="k", ls="-.", lw=1, label="upper bound")
         if col == "score":
-            ax.axhline(0.95, color="gray", ls=":", lw=1, label="95 % of optimum")
+            ax.axhline(0.95, color="gray", ls=":", lw=1, label=f"95 % of {what}")
         ax.set_xscale("log")
         ax.set_xlabel("real-world episodes")
-        ax.set_ylabel("score (expected data / optimum)" if col == "score" else "expected collected data [bits/s/Hz]")
+        ax.set_ylabel(f"score (expected data / {what})" if col == "score" else "expected collected data [bits/s/Hz]")
         ax.grid(True, which="both", alpha=0.3)
     axes[0].legend(fontsize=8, loc="lower right")
     fig.suptitle(f"{scenario}: collected data vs real episodes (median and interquartile band over seeds)")
@@ -188,9 +243,10 @@ def figure_localization(curves, scenario: str):
 
 
 def figure_trajectory(run: dict):
-    """Fig. 2: the final flight of a run with estimated vs true nodes, from the run's ``figure`` inputs."""
+    """Fig. 2: the final flight of a run with estimated vs true nodes, from the run's ``figure`` inputs; for a
+    fleet, every UAV's final trajectory in its own colour (``plotting.fleet_figure``)."""
     from ..city import City
-    from ..plotting import world_figure
+    from ..plotting import fleet_figure, world_figure
 
     f = run["figure"]
     world = SimpleNamespace(city=City("city", tuple(f["city_size"]), np.array(f["city_boxes"], float)),
@@ -200,7 +256,13 @@ def figure_trajectory(run: dict):
     c = run["curve"][-1]
     title = (f"{registry.label(run['method'])}, seed {run['seed']}: after "
              f"{c['real_episodes']} real episodes, score {c['score']:.3f}")
-    return world_figure(world, np.array(f["trajectory"], float), estimates=est, title=title)
+    if not is_fleet(run):
+        return world_figure(world, np.array(f["trajectory"], float), estimates=est, title=title)
+    # the fleet as fleet_figure reads it, from the stored inputs alone: one world per UAV at its altitude
+    fleet = SimpleNamespace(worlds=[SimpleNamespace(**vars(world), altitude=a) for a in f["altitudes"]])
+    title = (f"{registry.label(run['method'])}\nseed {run['seed']}: after {c['real_episodes']} real episodes, "
+             f"score {c['score']:.3f} of the best-known joint plan")
+    return fleet_figure(fleet, [np.array(t, float) for t in f["trajectories"]], estimates=est, title=title)
 
 
 def _with_figure(run: dict, path_hint: str, rebuild: bool = False) -> dict | str:
@@ -263,8 +325,11 @@ def make_report(sweep_dir: str | Path, report_dir: str | Path | None = None, not
     figures = []
     for scenario in sorted(set(curves["scenario"])):
         model_runs = [r for r in runs if r["scenario_arg"] == scenario and r.get("estimated_positions")]
+        if not model_runs:  # a fleet's trajectories are worth drawing without estimates too
+            model_runs = [r for r in runs if r["scenario_arg"] == scenario and is_fleet(r)]
         if model_runs:
-            pick = next((r for r in model_runs if r["method"] == "model-aided"), model_runs[0])
+            pick = next((r for r in model_runs if r["method"] in ("model-aided", "fleet-model-aided-dp")),
+                        model_runs[0])
             first = sorted((r for r in model_runs if r["method"] == pick["method"]), key=lambda r: r["seed"])[0]
             run = _with_figure(first, f"{sweep_dir}/runs/{first['run_id']}.json", rebuild_figures)
             if isinstance(run, str):

@@ -1,4 +1,5 @@
-"""One run of a sweep: what to run (``RunSpec``) and running it in a worker (``run_one``).
+"""One run of a sweep: what to run (``RunSpec``) and running it in a worker (``run_one``), of one UAV or of a
+fleet (``agents.train`` routes a fleet method to ``fleet_train``; its summary adds ``uavs``).
 
 The bottom of the experiments layer: the sweep and every backend import this module, and it imports none of
 them. ``run_one`` is a plain top-level function, so a process pool can pickle it and Ray can make it a task.
@@ -55,7 +56,10 @@ def run_one(spec: RunSpec, out_dir: str, config: dict, tensorboard: bool = False
                 raise SkyharvestError(f"{d}: is a symbolic link (a run writes only inside its sweep folder)")
         result = train(scenario, spec.method, spec.seed, spec.real_episodes, cfg, out=work, resume=True,
                        tensorboard=tensorboard)
-        summary = {"status": "ok", "run_id": spec.run_id, "scenario_arg": spec.scenario, **result.to_json(),
+        res = result.to_json()
+        # a fleet run (docs/model.md section 15) also says how many UAVs each joint flight's action lists are for
+        uavs = {"uavs": len(scenario.uavs)} if res.get("fleet") else {}
+        summary = {"status": "ok", "run_id": spec.run_id, "scenario_arg": spec.scenario, **res, **uavs,
                    "figure": figure_inputs(scenario, result.curve[-1]["actions"])}
         summary = check_run_summary(json.loads(json.dumps(summary)), runs / f"{spec.run_id}.json")  # as read back
         atomic_write_json(runs / f"{spec.run_id}.json", summary, overwrite=True)

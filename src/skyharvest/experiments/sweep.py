@@ -191,8 +191,15 @@ def prepare_sweep(scenarios: list[str], methods: list[str], seeds: int | list[in
         raise SkyharvestError("`seeds` must be >= 1")
     if any(isinstance(s, bool) or not isinstance(s, int) or s < 0 for s in seeds):
         raise SkyharvestError(f"`seeds`: must be whole numbers >= 0 (got {seeds!r:.60})")
+    from ..agents import registry
+
     for s in scenarios:
-        load_scenario(s)  # validate every scenario before any run starts
+        sc = load_scenario(s)  # validate every scenario before any run starts
+        for m in methods:  # and that every method can run on it (fleet methods on fleets only)
+            if registry.spec(m).fleet != sc.is_fleet:
+                kind = "a fleet" if sc.is_fleet else "a one-UAV scenario"
+                raise SkyharvestError(f"`methods`: {m} cannot run on {s} ({kind}); sweep fleet and one-UAV "
+                                      "scenarios separately, each with its own methods")
     episodes = parse_real_episodes(real_episodes, methods)
     cfg = TrainConfig.from_dict(config or {}).to_dict()
     runs = plan_runs(scenarios, methods, seeds, episodes)
