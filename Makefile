@@ -6,7 +6,7 @@ STAMP   := $(VENV)/.installed
 TORCH   := torch==2.13.0
 TEST_WORKERS ?= 2
 
-.PHONY: setup llvm demo test mutation-sample bench bench-learn bench-agents bench-map bench-sweep bench-suite bench-generalize bench-in-flight bench-raytraced study-raytraced bench-all clean
+.PHONY: setup llvm demo test mutation-sample bench bench-learn bench-agents bench-map bench-sweep bench-suite bench-generalize bench-in-flight bench-fleet bench-raytraced study-raytraced bench-all clean
 
 setup: $(STAMP)
 
@@ -72,6 +72,11 @@ bench-suite: setup    # scenario suite: lattice sizes, world-build and DP times 
 
 bench-generalize: setup  # model-aided planning and DQN on 30 random scenarios x 3 seeds (~21 min here; target <= 45 min)
 	$(BIN)/python benchmarks/generalization.py
+
+bench-fleet: setup     # fleets: yardstick (exact vs best known vs bound), fleet methods on fleet-paper, a fleet suite (~1.5 h)
+	$(BIN)/skyharvest scenarios --n 10 --seed 51 --uavs 3 --out results/suite-s51u3 --force
+	$(BIN)/python benchmarks/bench_fleet.py --parts yardstick,planning,dqn,iql,timing
+	$(BIN)/python benchmarks/bench_fleet.py --parts suite --suite results/suite-s51u3
 
 bench-in-flight: setup  # what the real flights collect: in-flight replanning vs today's methods; paper, ray-traced, a 30-scenario suite (~1 h)
 	$(BIN)/skyharvest scenarios --n 30 --seed 31 --out results/suite-s31 --force

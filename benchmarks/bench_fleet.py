@@ -1,7 +1,7 @@
 """Fleets: the yardstick (exact vs best known vs upper bound) and the fleet methods' real episodes to 95 %.
 
     .venv/bin/python benchmarks/bench_fleet.py [--parts yardstick,planning,dqn,iql,suite,timing]
-        [--seeds 10] [--small-cases 40] [--iql-seeds 3] [--iql-episodes 300] [--suite DIR] [--suite-seeds 2]
+        [--seeds 10] [--small-cases 40] [--dqn-episodes 8] [--iql-seeds 3] [--iql-episodes 300] [--suite DIR] [--suite-seeds 2]
         [--out benchmarks/results/fleet.json]
 
 - yardstick: on ``--small-cases`` random 2-UAV scenarios small enough for the exact joint DP (generated
@@ -9,7 +9,7 @@
   optimum, and the bound's gap; on fleet-paper and fleet-city the best-known plan, the upper bound, the gap
   and the oracle's time (alone).
 - planning / dqn / iql: ``train`` on fleet-paper (fleet-model-aided-dp 20 real episodes, fleet-model-aided-dqn
-  15, fleet-iql ``--iql-episodes``): real episodes to 95 % of the best-known plan per seed, median.
+  ``--dqn-episodes``, fleet-iql ``--iql-episodes``): real episodes to 95 % of the best-known plan per seed, median.
 - suite: fleet-model-aided-dp on every scenario of ``--suite`` (``skyharvest scenarios --uavs U``).
 - timing: a 20-real-episode fleet-model-aided-dp run on fleet-paper, 3 runs, median wall time (alone).
 
@@ -81,12 +81,15 @@ def yardstick(n_cases: int) -> dict:
             continue  # a node inside a building, an unreachable end: draw again
         fleet = Fleet.from_scenario(sc)
         exact, _ = joint_optimum(fleet)
-        ibr, _ = iterated_best_response(fleet)
-        ub = upper_bound(fleet, 60, target=ibr)
-        cases.append({"exact": exact, "best_known": ibr, "upper_bound": ub,
+        ibr_alone, _ = iterated_best_response(fleet)
+        known = best_plan(fleet, exact=False)  # what a fleet too big for the exact DP gets
+        ibr, ub = known.best_expected_data, known.upper_bound
+        cases.append({"exact": exact, "best_known": ibr, "upper_bound": ub, "ibr_alone": ibr_alone,
+                      "ibr_alone_equal": bool(abs(ibr_alone - exact) <= 1e-9 * max(1.0, exact)),
                       "equal": bool(abs(ibr - exact) <= 1e-9 * max(1.0, exact)),
                       "bound_holds": bool(ub >= exact - 1e-9), "bound_gap": (ub - exact) / exact})
     out = {"small_cases": len(cases), "best_known_equals_exact": sum(c["equal"] for c in cases),
+           "best_response_alone_equals_exact": sum(c["ibr_alone_equal"] for c in cases),
            "bound_holds": sum(c["bound_holds"] for c in cases),
            "bound_gap_median": float(np.median([c["bound_gap"] for c in cases])) if cases else None,
            "worst_best_known_over_exact": float(min(c["best_known"] / c["exact"] for c in cases)) if cases else None,
@@ -143,6 +146,7 @@ def main() -> None:
     ap.add_argument("--parts", default="yardstick,planning,dqn,iql,timing")
     ap.add_argument("--seeds", type=int, default=10)
     ap.add_argument("--small-cases", type=int, default=40)
+    ap.add_argument("--dqn-episodes", type=int, default=8)
     ap.add_argument("--iql-seeds", type=int, default=3)
     ap.add_argument("--iql-episodes", type=int, default=300)
     ap.add_argument("--suite", default=None)
@@ -162,8 +166,8 @@ def main() -> None:
         rs = runs("fleet-paper", "fleet-model-aided-dp", seeds, 20, args.jobs)
         result["planning"] = {"summary": summary(rs, 20), "runs": rs}
     if "dqn" in parts:
-        rs = runs("fleet-paper", "fleet-model-aided-dqn", seeds, 15, args.jobs)
-        result["dqn"] = {"summary": summary(rs, 15), "runs": rs}
+        rs = runs("fleet-paper", "fleet-model-aided-dqn", seeds, args.dqn_episodes, args.jobs)
+        result["dqn"] = {"summary": summary(rs, args.dqn_episodes), "runs": rs}
     if "iql" in parts:
         rs = runs("fleet-paper", "fleet-iql", list(range(args.iql_seeds)), args.iql_episodes, args.jobs)
         result["iql"] = {"summary": summary(rs, args.iql_episodes), "runs": rs}

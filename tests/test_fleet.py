@@ -1,4 +1,4 @@
-"""The fleet model (SPEC section 10, docs/model.md section 15) against references built here from scratch.
+"""The fleet model (docs/model.md section 15) against references built here from scratch.
 
 ``RefFleet`` recomputes the joint model in metres from tests/reference.py (sample points, LoS by the slab
 oracle, gains, an 80-point expected rate, the battery rule) and from the words of the spec: the active UAV
@@ -88,7 +88,7 @@ class UavView:
 
 
 class RefFleet:
-    """SPEC section 10 from scratch: the state is ((x, y) in metres, battery in half units) per UAV."""
+    """docs/model.md section 15 from scratch: the state is ((x, y) in metres, battery in half units) per UAV."""
 
     def __init__(self, scenario):
         self.sc = [UavView(scenario, u) for u in range(len(scenario.spec.uavs))]

@@ -134,3 +134,15 @@ def test_sweep_refuses_a_method_of_the_other_kind_before_any_run(tmp_path, capsy
     err = capsys.readouterr().err
     assert "fleet-model-aided-dp cannot run on paper (a one-UAV scenario)" in err and err.count("\n") == 1
     assert not out.exists()  # refused before anything is written
+
+
+def test_builtin_fleets_are_what_the_docs_say():
+    """fleet-paper: the paper's city, 3 UAVs at 55/60/65 m, 10 nodes with 3 anchors; fleet-city: 4 UAVs, two
+    pairs sharing an altitude, 16 nodes with 4 anchors, 4 holding finite data (README, Fleets)."""
+    fp = load_scenario("fleet-paper")
+    assert [u.altitude for u in fp.uavs] == [55.0, 60.0, 65.0]
+    assert len(fp.nodes_xy) == 10 and int(fp.known.sum()) == 3 and not np.isfinite(fp.data_caps).any()
+    assert fp.city.size == load_scenario("paper").city.size and np.array_equal(fp.city.boxes, load_scenario("paper").city.boxes)
+    fc = load_scenario("fleet-city")
+    assert [u.altitude for u in fc.uavs] == [60.0, 70.0, 60.0, 70.0] and fc.is_fleet
+    assert len(fc.nodes_xy) == 16 and int(fc.known.sum()) == 4 and int(np.isfinite(fc.data_caps).sum()) == 4

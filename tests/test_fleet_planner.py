@@ -1,6 +1,6 @@
 """The fleet's yardstick (fleet_planner) against exhaustive search over the joint model rebuilt from scratch.
 
-``RefFleet`` (test_fleet.py) applies SPEC section 10 directly from rates it computes in metres with
+``RefFleet`` (test_fleet.py) applies docs/model.md section 15 directly from rates it computes in metres with
 tests/reference.py; its optimum is a recursion over every joint safe action sequence. The exact DP, the best
 responses, iterated best response and the upper bound are held to it on tiny 2- and 3-UAV fleets.
 """

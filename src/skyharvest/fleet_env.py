@@ -1,4 +1,4 @@
-"""The fleet as a PettingZoo ``ParallelEnv`` (docs/SPEC section 10): every UAV acts at once, one action each.
+"""The fleet as a PettingZoo ``ParallelEnv`` (docs/model.md section 15): every UAV acts at once, one action each.
 
 Observation of UAV u: every UAV's [x / Lx, y / Ly, b / b_max] in index order (3n; b_max each UAV's own
 battery), then a one-hot of u (n): one network shared by all UAVs can tell which one it flies.

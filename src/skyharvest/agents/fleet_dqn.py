@@ -1,4 +1,4 @@
-"""The fleet's DQN methods (docs SPEC section 10) on ``fleet_env.FleetHarvestEnv``.
+"""The fleet's DQN methods (docs/model.md section 15) on ``fleet_env.FleetHarvestEnv``.
 
 - ``FleetIQL``: independent Q-learning, one DQN per UAV, each trained on its own real transitions only
   (epsilon-greedy real flights, gradient steps after every real step): the multi-agent baseline.
