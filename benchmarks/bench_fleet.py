@@ -1,7 +1,7 @@
 """Fleets: the yardstick (exact vs best known vs upper bound) and the fleet methods' real episodes to 95 %.
 
     .venv/bin/python benchmarks/bench_fleet.py [--parts yardstick,planning,dqn,iql,suite,timing]
-        [--seeds 10] [--small-cases 40] [--dqn-episodes 8] [--iql-seeds 3] [--iql-episodes 300] [--suite DIR] [--suite-seeds 2]
+        [--seeds 10] [--small-cases 40] [--dqn-episodes 8] [--iql-seeds 3] [--iql-episodes 300] [--suite DIR] [--suite-methods fleet-model-aided-dp:2:10,fleet-model-aided-dqn:1:4]
         [--out benchmarks/results/fleet.json]
 
 - yardstick: on ``--small-cases`` random 2-UAV scenarios small enough for the exact joint DP (generated
@@ -10,7 +10,7 @@
   and the oracle's time (alone).
 - planning / dqn / iql: ``train`` on fleet-paper (fleet-model-aided-dp 20 real episodes, fleet-model-aided-dqn
   ``--dqn-episodes``, fleet-iql ``--iql-episodes``): real episodes to 95 % of the best-known plan per seed, median.
-- suite: fleet-model-aided-dp on every scenario of ``--suite`` (``skyharvest scenarios --uavs U``).
+- suite: ``--suite-methods`` on every scenario of ``--suite`` (``skyharvest scenarios --uavs U``).
 - timing: a 20-real-episode fleet-model-aided-dp run on fleet-paper, 3 runs, median wall time (alone).
 
 Targets (docs: issue): planning >= 0.95 within 3 real episodes (median of 10 seeds), multi-agent DQN within 10,
@@ -141,6 +141,35 @@ def summary(rs: list[dict], cap: int) -> dict:
             "median_first_flown_score": float(np.median([r["flown_scores"][0] for r in rs]))}
 
 
+def figure(result: dict, out: Path) -> None:
+    """Score against real episodes on fleet-paper (median and IQR over seeds), log x axis."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from skyharvest.agents import registry
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for key, method in (("planning", "fleet-model-aided-dp"), ("dqn", "fleet-model-aided-dqn"), ("iql", "fleet-iql")):
+        if key not in result:
+            continue
+        scores = np.array([r["scores"] for r in result[key]["runs"]])
+        x = np.arange(1, scores.shape[1] + 1)
+        q = np.percentile(scores, [25, 50, 75], axis=0)
+        ax.plot(x, q[1], color=registry.color(method), label=f"{registry.label(method)} ({len(scores)} seeds)")
+        ax.fill_between(x, q[0], q[2], color=registry.color(method), alpha=0.25)
+    ax.axhline(0.95, color="grey", ls=":", lw=1)
+    ax.set_xscale("log")
+    ax.set_xlabel("real episodes")
+    ax.set_ylabel("score (over the best-known joint plan)")
+    ax.set_title("fleet-paper: 3 UAVs, 10 nodes (3 anchors)", fontsize=10)
+    ax.legend(fontsize=7, loc="lower right")
+    fig.tight_layout()
+    harness.write_file(out, lambda tmp: fig.savefig(tmp, format="png", dpi=120), overwrite=True)
+    plt.close(fig)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--parts", default="yardstick,planning,dqn,iql,timing")
@@ -150,7 +179,8 @@ def main() -> None:
     ap.add_argument("--iql-seeds", type=int, default=3)
     ap.add_argument("--iql-episodes", type=int, default=300)
     ap.add_argument("--suite", default=None)
-    ap.add_argument("--suite-seeds", type=int, default=2)
+    ap.add_argument("--suite-methods", default="fleet-model-aided-dp:2:10,fleet-model-aided-dqn:1:4",
+                    help="METHOD:SEEDS:EPISODES,... run on every scenario of --suite")
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--out", default=str(HERE / "results" / "fleet.json"))
     args = ap.parse_args()
@@ -173,14 +203,22 @@ def main() -> None:
         result["iql"] = {"summary": summary(rs, args.iql_episodes), "runs": rs}
     if "suite" in parts and args.suite:
         files = sorted(Path(args.suite).glob("*.toml"))
-        rs = []
-        for f in files:
-            rs += runs(str(f), "fleet-model-aided-dp", list(range(args.suite_seeds)), 10, args.jobs)
-        result["suite"] = {"suite": args.suite, "summary": summary(rs, 10), "runs": rs}
+        result.setdefault("suite", {})["suite"] = args.suite
+        for item in args.suite_methods.split(","):
+            method, n_seeds, eps = item.split(":")
+            from joblib import Parallel, delayed
+
+            rs = Parallel(n_jobs=args.jobs)(delayed(one_run)(str(f), method, s, int(eps))  # every (scenario, seed)
+                                            for f in files for s in range(int(n_seeds)))
+            print(method, "suite episodes to 95 %:", [r["real_episodes_to_95"] for r in rs], flush=True)
+            result["suite"][method] = {"summary": summary(rs, int(eps)), "runs": rs}
+            harness.write_json(path, result, overwrite=True)  # each method's runs kept as soon as they are done
     if "timing" in parts:
         times = [one_run("fleet-paper", "fleet-model-aided-dp", 100 + i, 20)["seconds"] for i in range(3)]
         result["timing"] = {"planning_20_episodes_seconds": times, "median": float(np.median(times))}
         print("timing", result["timing"], flush=True)
+    if "figure" in parts:
+        figure(result, HERE.parent / "docs" / "figures" / "fleet-curves.png")
     if "planning" in result and "iql" in result:
         p = result["planning"]["summary"]["median_real_episodes_to_95"]
         q = result["iql"]["summary"]["median_real_episodes_to_95"]
