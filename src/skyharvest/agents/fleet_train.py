@@ -128,26 +128,15 @@ class FleetWorldModel:
         return [float(d) for d in np.linalg.norm(est[unknown] - true[unknown], axis=1)]
 
     def state_dict(self) -> dict:
-        return {"logs": [log.to_arrays() if hasattr(log, "to_arrays") else _log_arrays(log) for log in self.logs]}
+        return {"logs": [log.state_dict() for log in self.logs]}
 
     def load_state_dict(self, d: dict) -> None:
         from ..learn.log import MeasurementLog
 
-        self.logs = []
-        for u, arrays in enumerate(d["logs"]):
-            log = MeasurementLog.for_scenario(self.ctx.scenario.for_uav(u))
-            if len(arrays["node"]):
-                log.add(arrays["uav_xy"], arrays["node"], arrays["gain_db"], arrays["flight"])
-            self.logs.append(log)
+        self.logs = [MeasurementLog.from_state_dict(s, f"checkpoint: logs[{u}]") for u, s in enumerate(d["logs"])]
         self.learner.reset()
         if any(len(log) for log in self.logs):
             self.learn()
-
-
-def _log_arrays(log) -> dict:
-    xy, node, gain, flight = log.arrays
-    return {"uav_xy": np.asarray(xy), "node": np.asarray(node), "gain_db": np.asarray(gain),
-            "flight": np.asarray(flight)}
 
 
 class FleetModelAidedPlanning:
