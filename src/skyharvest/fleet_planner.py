@@ -26,7 +26,7 @@ import numpy as np
 from . import limits, mdp
 from .fleet import Fleet
 from .fleet_response import best_response, horizon  # noqa: F401 (re-exported)
-from .planner import value_table
+from .planner import follow, value_table
 
 _TOL = 1e-9
 
@@ -136,10 +136,15 @@ def _joint_value(fleet: Fleet, plans) -> float:
 
 
 # ---- bounds ---------------------------------------------------------------------------------------
-def solo_optimum(fleet: Fleet, u: int) -> float:
+def solo_table(fleet: Fleet, u: int) -> tuple[np.ndarray, np.ndarray]:
+    """UAV u flying alone: the planner's value and policy tables over its solo step data."""
     w = fleet.worlds[u]
-    V, _ = value_table(SimpleNamespace(lattice=w.lattice, step_data=fleet.solo_step[u]), fleet.safeties[u])
-    return float(V[fleet.battery_half[u], w.lattice.start_index])
+    return value_table(SimpleNamespace(lattice=w.lattice, step_data=fleet.solo_step[u]), fleet.safeties[u])
+
+
+def solo_optimum(fleet: Fleet, u: int) -> float:
+    V, _ = solo_table(fleet, u)
+    return float(V[fleet.battery_half[u], fleet.worlds[u].lattice.start_index])
 
 
 def upper_bound(fleet: Fleet, iterations: int = 60, target: float | None = None, flights: list | None = None) -> float:
@@ -198,22 +203,14 @@ def joint_optimum(fleet: Fleet) -> tuple[float, list[list[int]]]:
     if not exact_fits(fleet):
         raise ValueError("the exact joint DP needs at most 2 UAVs, no finite node data and at most "
                          f"{limits.MAX_JOINT_STATES:,} joint states (got {joint_states(fleet):,})")
+    tables = [solo_table(fleet, u) for u in range(fleet.n)]  # each UAV alone: also once the other is done
     if fleet.n == 1:
-        w = fleet.worlds[0]
-        V, pol = value_table(SimpleNamespace(lattice=w.lattice, step_data=fleet.solo_step[0]), fleet.safeties[0])
-        p, b, acts = w.lattice.start_index, int(fleet.battery_half[0]), []
-        while b > 0:
-            a = int(pol[b, p])
-            acts.append(a)
-            p, b = mdp.step(w.lattice, p, b, a)
-        return float(V[fleet.battery_half[0], w.lattice.start_index]), [acts]
+        (V, pol), lat, B = tables[0], fleet.worlds[0].lattice, int(fleet.battery_half[0])
+        return float(V[B, lat.start_index]), [follow(lat, pol, lat.start_index, B)]
     (l1, l2), (s1, s2) = [w.lattice for w in fleet.worlds], fleet.safeties
     B1, B2 = (int(b) for b in fleet.battery_half)
     P1, P2, K = l1.n, l2.n, fleet.n_nodes
-    solo = []
-    for u in (0, 1):
-        w = fleet.worlds[u]
-        solo.append(value_table(SimpleNamespace(lattice=w.lattice, step_data=fleet.solo_step[u]), fleet.safeties[u])[0])
+    solo = [V for V, _ in tables]
     R1, R2 = fleet.rates
     same_alt = fleet.altitudes[0] == fleet.altitudes[1]
     c1, c2 = fleet.cell_of
@@ -254,7 +251,6 @@ def joint_optimum(fleet: Fleet) -> tuple[float, list[list[int]]]:
     value = float(V[B1, B2, p1, p2])
     acts = [[], []]
     b1, b2 = B1, B2
-    solo_pol = [None, None]
     while b1 > 0 and b2 > 0:
         j = int(pol[b1, b2, p1, p2])
         a1, a2 = divmod(j, mdp.N_ACTIONS)
@@ -263,14 +259,7 @@ def joint_optimum(fleet: Fleet) -> tuple[float, list[list[int]]]:
         p1, b1 = mdp.step(l1, p1, b1, a1)
         p2, b2 = mdp.step(l2, p2, b2, a2)
     for u, (p, b) in ((0, (p1, b1)), (1, (p2, b2))):  # the one still flying finishes alone
-        if b > 0:
-            w = fleet.worlds[u]
-            solo_pol[u] = value_table(SimpleNamespace(lattice=w.lattice, step_data=fleet.solo_step[u]),
-                                      fleet.safeties[u])[1]
-            while b > 0:
-                a = int(solo_pol[u][b, p])
-                acts[u].append(a)
-                p, b = mdp.step(w.lattice, p, b, a)
+        acts[u] += follow(fleet.worlds[u].lattice, tables[u][1], p, b)
     return value, acts
 
 

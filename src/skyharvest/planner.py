@@ -50,16 +50,21 @@ def value_table(world: World, safety: SafetyController) -> tuple[np.ndarray, np.
     return V, policy
 
 
-def optimal_plan(world: World, safety: SafetyController | None = None) -> Plan:
-    """The maximum expected data over all safe action sequences, with one sequence that attains it."""
-    safety = safety or SafetyController(world.lattice, world.battery_half)
-    V, policy = value_table(world, safety)
-    p, b = world.lattice.start_index, safety.battery_half
+def follow(lattice, policy: np.ndarray, p: int, b: int) -> list[int]:
+    """The actions ``policy`` (``value_table``'s, [b, p]) flies from (p, b) until the battery is empty."""
     actions = []
     while b > 0:
         a = int(policy[b, p])
         actions.append(a)
-        p, b = mdp.step(world.lattice, p, b, a)
+        p, b = mdp.step(lattice, p, b, a)
+    return actions
+
+
+def optimal_plan(world: World, safety: SafetyController | None = None) -> Plan:
+    """The maximum expected data over all safe action sequences, with one sequence that attains it."""
+    safety = safety or SafetyController(world.lattice, world.battery_half)
+    V, policy = value_table(world, safety)
+    actions = follow(world.lattice, policy, world.lattice.start_index, safety.battery_half)
     traj = trajectory_of(world, actions)
     return Plan(float(V[safety.battery_half, world.lattice.start_index]), actions, traj)
 
