@@ -137,15 +137,16 @@ class Fleet:
         """(K,) the UAV whose slot each node's is: highest expected rate, ties to the lowest index."""
         return np.argmax(rates, axis=0)
 
-    def step_data(self, ps, bs, actions, remaining=None) -> tuple[float, np.ndarray]:
+    def step_data(self, ps, bs, actions, remaining=None, rates=None) -> tuple[float, np.ndarray]:
         """The expected data of one joint step of flown actions, and per node what it gave (capped by
-        ``remaining``, the nodes' data not yet collected; None: unlimited)."""
+        ``remaining``, the nodes' data not yet collected; None: unlimited). ``rates``: the step's
+        ``step_rates`` if the caller has them already."""
         active = [u for u in range(self.n) if bs[u] > 0]
         if len(active) == 1 and remaining is None:
             u = active[0]
             per_node = self.rates[u][int(ps[u]), int(actions[u])] / self.n_nodes
             return float(self.solo_step[u][int(ps[u]), int(actions[u])]), per_node
-        r = self.step_rates(ps, bs, actions)
+        r = self.step_rates(ps, bs, actions) if rates is None else rates
         per_node = r.max(axis=0) / self.n_nodes
         if remaining is not None:
             per_node = np.minimum(per_node, remaining)
@@ -190,13 +191,11 @@ class Fleet:
                 chosen.append(a)
                 nxt[u] += 1
             ex, ov, c, nps, nbs = self.step(ps, bs, chosen, separation)
-            d, node_data = self.step_data(ps, bs, ex, remaining)
+            r = self.step_rates(ps, bs, ex)
+            d, node_data = self.step_data(ps, bs, ex, remaining, rates=r)
             if remaining is not None:
                 remaining = remaining - node_data
-            r = self.step_rates(ps, bs, ex)
-            winner = self.associate(r)
-            for k in range(self.n_nodes):
-                per_uav[winner[k]] += node_data[k]
+            np.add.at(per_uav, self.associate(r), node_data)  # each node's data to its slot's UAV, in node order
             per_node += node_data
             total += d
             conflicts += c
