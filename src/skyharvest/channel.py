@@ -160,3 +160,49 @@ def _expected_rate_kernel(mu, sd, x, w, tx, noise, out):
                 s += terms[q]
                 q += 1
         out[i] = s / sp
+
+
+INTERPOLATION_STEP_DB = 0.25  # knot spacing of ``expected_rate_interpolated``: error <= 5.2e-9 bits/s/Hz (see there)
+
+
+def _expected_rate_slope(mean_gain_db, sigma_db: float, radio: Radio, order: int = GAUSS_HERMITE_ORDER):
+    """d/dmu of ``expected_rate`` (the same quadrature): E[(k / ln 2) sigmoid(k SNR)], k = ln(10) / 10."""
+    x, w = _hermgauss(int(order))
+    snr = radio.snr_db(np.asarray(mean_gain_db, dtype=float)[:, None] + math.sqrt(2.0) * sigma_db * x)
+    return (LN10_OVER_10 / LN2 / (1.0 + np.exp(-LN10_OVER_10 * snr)) * w).sum(axis=1) / math.sqrt(math.pi)
+
+
+def expected_rate_interpolated(mean_gain_db, sigma_db, radio: Radio, step_db: float = INTERPOLATION_STEP_DB,
+                               order: int = GAUSS_HERMITE_ORDER):
+    """``expected_rate`` by cubic Hermite interpolation in the mean gain, one set of knots per distinct
+    sigma: a learned world holds one sigma per class, so its many links share two smooth 1-D curves.
+
+    The quadrature is a sum of shifted f(x) = log2(1 + e^(k x)), so its 4th derivative is bounded by
+    max |f''''| = k^4 / (8 ln 2) = 5.1e-4 per dB^4 and the Hermite error by step^4 / 384 times that:
+    5.2e-9 bits/s/Hz at 0.25 dB. Falls back to ``expected_rate`` when knots would not be fewer than links
+    (small arrays, or many distinct sigmas).
+    """
+    mu, sd = np.broadcast_arrays(np.asarray(mean_gain_db, dtype=float), np.asarray(sigma_db, dtype=float))
+    if not step_db > 0:
+        raise ValueError(f"step_db must be > 0 (got {step_db})")
+    levels = np.unique(sd)
+    if mu.size < 4096 or len(levels) > 8 or not np.isfinite(mu).all():
+        return expected_rate(mu, sd, radio, order)
+    out = np.empty(mu.shape)
+    for s in levels:
+        mask = sd == s
+        m = mu[mask]
+        lo = math.floor(m.min() / step_db) * step_db
+        n = int(math.ceil((m.max() - lo) / step_db)) + 2
+        if n * 4 > m.size:
+            out[mask] = expected_rate(m, s, radio, order)
+            continue
+        knots = lo + step_db * np.arange(n)
+        f, fp = expected_rate(knots, s, radio, order), _expected_rate_slope(knots, float(s), radio, order) * step_db
+        t = (m - lo) / step_db
+        i = np.minimum(t.astype(np.int64), n - 2)
+        u = t - i
+        u2, u3 = u * u, u * u * u
+        out[mask] = ((2 * u3 - 3 * u2 + 1) * f[i] + (u3 - 2 * u2 + u) * fp[i]
+                     + (-2 * u3 + 3 * u2) * f[i + 1] + (u3 - u2) * fp[i + 1])
+    return out

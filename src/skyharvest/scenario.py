@@ -28,7 +28,7 @@ from .scenario_spec import (CHANNEL_MODELS, ChannelSpec, CitySpec, GeneratorSpec
                             _first_error, size_problem)
 
 BUILTIN_SCENARIOS = ("paper", "paper-raytraced", "one-anchor-nlos", "wide-tall-anchor", "round-trip", "long-mission",
-                     "fleet-paper", "fleet-city")
+                     "fleet-paper", "fleet-city", "paper-fine")
 
 
 @dataclass(frozen=True, eq=False)

@@ -13,7 +13,8 @@ from functools import cached_property, lru_cache
 
 import numpy as np
 
-from .channel import Channel, PositionalChannel, Radio, expected_rate, link_geometry, rate_from_snr_db
+from .channel import (Channel, PositionalChannel, Radio, expected_rate, expected_rate_interpolated, link_geometry,
+                      rate_from_snr_db)
 from .city import City
 # The actions live in mdp; ACTION_NAMES, COST_HALF and HOVER are re-exported for modules importing them from here.
 from .mdp import ACTION_NAMES, ACTIONS, COST_HALF, HOVER  # noqa: F401
@@ -131,7 +132,13 @@ class World:
         radio: Radio,
         los_index=None,
         name: str = "world",
+        rates: str = "exact",
+        base: "World | None" = None,
     ):
+        """``rates``: "exact" quadrature (the true world) or "interpolated" (``expected_rate_interpolated``,
+        within 1e-8: learned and posterior-sampled worlds, where the many links share two sigmas).
+        ``base``: a world on the same lattice, altitude and map whose LoS columns are reused for the nodes
+        that sit where its nodes sit (a posterior draw moves only the unknown nodes); same flags either way."""
         from .geometry import LosIndex
 
         self.city = city
@@ -147,11 +154,14 @@ class World:
         self.radio = radio
         self.los_index = los_index if los_index is not None else LosIndex(city)
         self.name = name
-        self._tabulate()
+        if rates not in ("exact", "interpolated"):
+            raise ValueError(f"rates must be 'exact' or 'interpolated' (got {rates!r})")
+        self.rates = rates
+        self._tabulate(base)
 
     @classmethod
     def from_scenario(cls, scenario, nodes_xy=None, channel=None, name: str = "true world",
-                      uav_map: bool = False) -> "World":
+                      uav_map: bool = False, rates: str = "exact", base: "World | None" = None) -> "World":
         """The true world of a scenario, or the same scenario with other node positions or channel.
 
         ``uav_map``: LoS against the map the UAV knows (``scenario.uav_city``) instead of the true city: the
@@ -171,6 +181,8 @@ class World:
             radio=scenario.radio,
             los_index=scenario.uav_los_index if uav_map else scenario.los_index,
             name=name,
+            rates=rates,
+            base=base,
         )
 
     def with_nodes(self, nodes_xy, channel=None, name: str = "world") -> "World":
@@ -186,11 +198,11 @@ class World:
     def nodes_xyz(self) -> np.ndarray:
         return np.column_stack([self.nodes_xy, np.full(self.n_nodes, self.node_height)])
 
-    def _tabulate(self) -> None:
+    def _tabulate(self, base: "World | None" = None) -> None:
         self.point_index, self.points_xy, self.valid = _step_points(self.lattice, self.samples_per_step)
         uav = np.column_stack([self.points_xy, np.full(len(self.points_xy), self.altitude)])
         nodes = self.nodes_xyz
-        self.los = self.los_index.los_matrix(uav, nodes)  # (U, K)
+        self.los = self._los(uav, nodes, base)  # (U, K)
         d, phi = link_geometry(uav[:, None, :], nodes[None, :, :])
         self.distance, self.elevation = d, phi
         link_gains = getattr(self.channel, "link_gains_db", None)
@@ -199,10 +211,24 @@ class World:
         else:
             self.mean_gain_db = np.asarray(self.channel.mean_gain_db(d, phi, self.los), dtype=float)
         self.sigma_db = np.broadcast_to(np.asarray(self.channel.sigma_db(self.los), dtype=float), d.shape)
-        self.expected_rate = expected_rate(self.mean_gain_db, self.sigma_db, self.radio)  # (U, K)
+        rate_of = expected_rate_interpolated if self.rates == "interpolated" else expected_rate
+        self.expected_rate = rate_of(self.mean_gain_db, self.sigma_db, self.radio)  # (U, K)
         per_point = self.expected_rate.mean(axis=1)  # (1/K) sum_k
         step = per_point[self.point_index].mean(axis=2)  # (1/S) sum_s
         self.step_data = np.where(self.valid, step, 0.0)  # E[C] per (p, a); 0 off the lattice
+
+    def _los(self, uav: np.ndarray, nodes: np.ndarray, base: "World | None") -> np.ndarray:
+        """(U, K) LoS flags; the columns of nodes where ``base`` has the same node are copied from it (when
+        ``base`` has the same lattice, altitude, map and node count; else all are traced)."""
+        key = lambda w: (w.lattice.start, w.lattice.end, w.lattice.step, w.lattice.size, w.altitude,  # noqa: E731
+                         w.samples_per_step, w.node_height, w.n_nodes)
+        if base is None or base.los_index is not self.los_index or key(base) != key(self):
+            return self.los_index.los_matrix(uav, nodes)
+        moved = np.flatnonzero((self.nodes_xy != base.nodes_xy).any(axis=1))
+        los = base.los.copy()
+        if len(moved):
+            los[:, moved] = self.los_index.los_matrix(uav, nodes[moved])
+        return los
 
     # ---- one real step -------------------------------------------------------------------------
     def sample_step(self, p: int, a: int, rng: np.random.Generator):

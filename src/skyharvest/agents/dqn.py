@@ -11,6 +11,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from .._torch_eager import eager_optimizers, step
 from ..mdp import N_ACTIONS
 from ..settings import DQNConfig
 from .networks import QNetwork
@@ -26,6 +27,7 @@ class DQNAgent:
         self.q = network()
         self.q_target = network()
         self.q_target.load_state_dict(self.q.state_dict())
+        eager_optimizers()
         self.optimizer = torch.optim.Adam(self.q.parameters(), lr=cfg.lr, amsgrad=cfg.amsgrad, fused=True)
         self._params = list(self.q.parameters())  # walked every step: a module traversal costs more than the math
         self.rng = np.random.default_rng(seed)  # exploration and replay sampling
@@ -86,7 +88,7 @@ class DQNAgent:
         loss.backward()
         if self.cfg.grad_clip:
             torch.nn.utils.clip_grad_norm_(self._params, self.cfg.grad_clip)
-        self.optimizer.step()
+        step(self.optimizer)
         self.gradient_steps += 1
         if self.cfg.tau > 0:
             self.soft_update(self.cfg.tau)

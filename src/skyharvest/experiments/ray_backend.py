@@ -8,6 +8,7 @@ A peer of ``backends.LocalBackend`` (same ``label`` / ``map`` call); it imports 
 
 from __future__ import annotations
 
+import os
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 
@@ -44,11 +45,19 @@ class RayBackend:
                 where = f"`ray_address` {self.address}" if self.address else "local Ray"
                 raise SkyharvestError(f"{where}: cannot connect to Ray ({exc})") from None
         try:
-            task = ray.remote(num_cpus=1)(run_one)
-            pending = [task.remote(spec, str(Path(out_dir).resolve()), config, tensorboard) for spec in specs]
+            task = ray.remote(num_cpus=1)(_run_from)
+            cwd = os.getcwd()  # a worker of an external cluster starts elsewhere: relative scenario paths
+            pending = [task.remote(cwd, spec, str(Path(out_dir).resolve()), config, tensorboard) for spec in specs]
             while pending:
                 done, pending = ray.wait(pending, num_returns=1)
                 yield ray.get(done[0])
         finally:
             if started_here:
                 ray.shutdown()
+
+
+def _run_from(cwd: str, spec: RunSpec, out_dir: str, config: dict, tensorboard: bool) -> dict:
+    """``run_one`` from the driver's working directory (the same path on every node, as the sweep folder):
+    a scenario given as a relative path resolves as it does locally (and is recorded unchanged)."""
+    os.chdir(cwd)
+    return run_one(spec, out_dir, config, tensorboard)

@@ -63,6 +63,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from .._torch_eager import eager_optimizers, step
 from ..errors import LearningError
 from .channel_data import TrainingSet, anchor_training_set  # noqa: F401 (anchor_training_set re-exported)
 from .gain_table import GainTable  # noqa: F401 (re-exported)
@@ -235,13 +236,14 @@ def _objective(net, x, y, wt, config: ChannelNetConfig, colloc: _Collocation):
 def _optimise(net, loss_fn, config: ChannelNetConfig) -> int:
     """Full-batch training; returns the iterations used."""
     iters = 0
+    eager_optimizers()
     if config.optimizer == "adam":
         opt = torch.optim.Adam(net.parameters(), lr=config.lr or 1e-2)
         for iters in range(1, config.max_iter + 1):
             opt.zero_grad()
             loss = loss_fn()
             loss.backward()
-            opt.step()
+            step(opt)
         return iters
     # L-BFGS can stop early when its line search stalls at a relu kink; restart it (fresh history) until
     # the iteration budget is spent or a restart no longer lowers the loss.
@@ -258,7 +260,7 @@ def _optimise(net, loss_fn, config: ChannelNetConfig) -> int:
             loss.backward()
             return loss
 
-        opt.step(closure)
+        step(opt, closure)
         iters += max(1, int(opt.state[opt._params[0]].get("n_iter", 0)))
         with torch.no_grad():
             now = float(loss_fn())

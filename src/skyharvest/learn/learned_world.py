@@ -38,4 +38,4 @@ def learned_world(scenario, channel: LearnedChannel, estimates, name: str = "lea
     """The scenario with unknown nodes at their estimates and the learned channel (known sigmas), in the
     UAV's map (``scenario.uav_city``)."""
     return World.from_scenario(scenario, nodes_xy=estimated_positions(scenario, estimates), channel=channel,
-                               name=name, uav_map=True)
+                               name=name, uav_map=True, rates="interpolated")

@@ -228,9 +228,10 @@ class WorldLearner:
         c = self.correction
         return c is not None and max(c.sd_at(100.0, True), c.sd_at(100.0, False)) > channel_db
 
-    def sample_world(self, rng: np.random.Generator):
+    def sample_world(self, rng: np.random.Generator, base=None):
         """A world drawn from the current posterior: each unknown node from its position posterior, each
-        class's curve shifted by a draw of its affine correction (both tempered as the estimates are)."""
+        class's curve shifted by a draw of its affine correction (both tempered as the estimates are).
+        ``base``: a world of this learner (the most likely one) whose LoS the nodes that stay put reuse."""
         from ..world import World
         from .localize import FeasibleMap
         from .priors import CorrectedChannel
@@ -248,7 +249,7 @@ class WorldLearner:
             draw = np.stack([rng.multivariate_normal(np.zeros(2), cov[z]) for z in (0, 1)])
             channel = CorrectedChannel(channel, draw)
         return World.from_scenario(self.scenario, nodes_xy=nodes, channel=channel, name="posterior sample",
-                                   uav_map=True)
+                                   uav_map=True, rates="interpolated", base=base)
 
     def _tabulated(self):
         """The learned channel as a table (cached per fit): what posterior draws read their gains from."""
@@ -279,7 +280,7 @@ class WorldLearner:
             return world
         total = world.step_data.copy()
         for _ in range(samples):
-            total += self.sample_world(rng).step_data
+            total += self.sample_world(rng, base=world).step_data
         mean = copy.copy(world)
         mean.step_data = total / (samples + 1)
         mean.name = "posterior-expected world"

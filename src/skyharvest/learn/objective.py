@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 from .gain_table import GainTable
 from .priors import X0, CorrectionPrior
@@ -209,7 +209,7 @@ def _class_correction(use, r, x, w, P, logdet0, U):
     return ca, cb, extra
 
 
-@njit(cache=True)
+@njit(cache=True, parallel=True)
 def _objective(cx, cy, px, py, step, values, logd, mean, x0, los, w0, w1, sc0, sc1, log_ratio, count,
                precision, prior_logdet, corr, cap, flip, link_prior):
     C, U, n = len(cx), len(px), values.shape[1]
@@ -219,10 +219,10 @@ def _objective(cx, cy, px, py, step, values, logd, mean, x0, los, w0, w1, sc0, s
     p_map = -2.0 * math.log1p(-link_prior) if soft else 0.0
     p_other = -2.0 * math.log(link_prior) if soft else 0.0
     out = np.empty(C)
-    r_n, r_l, x = np.empty(U), np.empty(U), np.empty(U)
-    m_n, m_l = np.empty(U), np.empty(U)
-    use = np.empty(U, dtype=np.bool_)
-    for a in range(C):
+    for a in prange(C):  # candidates are independent: one per thread, each with its own scratch
+        r_n, r_l, x = np.empty(U), np.empty(U), np.empty(U)
+        m_n, m_l = np.empty(U), np.empty(U)
+        use = np.empty(U, dtype=np.bool_)
         for u in range(U):
             g = math.hypot(cx[a] - px[u], cy[a] - py[u]) / step
             g = min(max(g, 0.0), top)
