@@ -280,6 +280,8 @@ def refused_settings(data: dict, key: str, *parts: str) -> str:
     ("model", "sim_episodes", 10_000_000, 10_000_001),
     ("model", "sim_max_episodes", 10_000_000, 10_000_001),
     ("model", "sim_parallel", 1_000_000, 1_000_001),
+    ("model", "sim_batch_size", 1_000_000, 1_000_001),
+    ("model", "sim_updates_per_step", 10_000_000, 10_000_001),
     ("model", "plan_samples", 1_000, 1_001),
     ("model", "explore_channel_db", 1000.0, 1000.5),
 ])

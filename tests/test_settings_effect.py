@@ -61,6 +61,8 @@ model.sim_parallel -> test_model_adaptive_schedule_bounds
 model.sim_demonstrations -> test_model_demonstrations_off_leave_the_optimum_out
 model.gamma -> test_model_gamma_is_the_td_discount
 model.sim_sync_steps -> test_model_sim_sync_steps_syncs_the_target
+model.sim_batch_size -> test_model_sim_batch_size_and_updates_per_step
+model.sim_updates_per_step -> test_model_sim_batch_size_and_updates_per_step
 model.sim_reward -> test_model_sim_reward_sampled_and_relabel_off
 model.relabel -> test_model_sim_reward_sampled_and_relabel_off
 model.first_flight -> test_model_first_flight_random_safe
@@ -544,6 +546,22 @@ def test_model_sim_sync_steps_syncs_the_target(tiny_sc, learned):
         assert m.agent.gradient_steps > 2
         same = all(torch.equal(a, b) for a, b in zip(m.agent.q.parameters(), m.agent.q_target.parameters()))
         assert same == equal, sync
+
+
+def test_model_sim_batch_size_and_updates_per_step(tiny_sc, learned):
+    # the simulated phase's gradient steps: sim_updates_per_step per joint step, each on sim_batch_size
+    # transitions (not dqn.batch_size / dqn.updates_per_step, which the DQN baselines keep)
+    base = {"sim_schedule": "fixed", "sim_episodes": 2, "sim_parallel": 2}
+    dqn = {"learning_starts": 0, "batch_size": 5, "updates_per_step": 2}
+    steps = {}
+    for k in (1, 3):
+        m = model_aided(tiny_sc, learned, {**base, "sim_updates_per_step": k, "sim_batch_size": 7}, dqn)
+        sizes, update = [], m.agent.update
+        m.agent.update = lambda batch: sizes.append(len(batch[0])) or update(batch)
+        m._simulate()
+        steps[k] = m.agent.gradient_steps
+        assert sizes and set(sizes) == {7}
+    assert steps[3] == 3 * steps[1] > 0
 
 
 def _expected_rewards(m, buffer, n):

@@ -222,7 +222,8 @@ def test_a_discounted_dqn_cannot_stay_within_the_tolerance_of_the_undiscounted_o
     scenario, world = _hover_now_or_later()
     torch.set_num_threads(1)  # again: the first world a process builds resets it (numba's OpenMP start-up)
     cfg = lambda **m: TrainConfig.from_dict(  # noqa: E731
-        {"model": {"sim_min_episodes": 16, "sim_max_episodes": 16, "exploration": "none", **m}})
+        {"model": {"sim_min_episodes": 16, "sim_max_episodes": 16, "exploration": "none",
+                   "sim_batch_size": 64, "sim_updates_per_step": 4, **m}})  # 4 x 64: the measured budget
     m = ModelAidedDQN(RunContext(scenario, 0, cfg()))
     safety, best = m.ctx.safety, optimal_plan(world, m.ctx.safety)
     shortfall = lambda actions: 1 - fly(world, actions, safety).expected_data / best.expected_data  # noqa: E731

@@ -83,7 +83,10 @@ class ModelAidedConfig:
     gamma: float = 0.999  # model-aided DQN's discount, in place of dqn.gamma (the paper's 0.99): near 1, so that it
     # trains towards the undiscounted data the DP optimum and the score count (1: exactly; slower from scratch)
     sim_sync_steps: int = 64  # adaptive: also sync the target every this many gradient steps (0: N_target episodes)
-    sim_parallel: int = 16  # simulated episodes stepped together (one gradient step per joint step)
+    sim_parallel: int = 16  # simulated episodes stepped together (sim_updates_per_step gradient steps per joint step)
+    sim_batch_size: int = 256  # M of the simulated phase's gradient steps (model-aided DQN; dqn.batch_size elsewhere)
+    sim_updates_per_step: int = 1  # gradient steps per joint simulated step (measured: 1 x 256 trains as well as
+    # 4 x 64, in about half the time: README, "Speed")
     sim_reward: str = "expected"  # rewards in the learned world: its expected data, or sampled shadowing
     relabel: bool = True  # recompute stored simulated rewards in each new learned world (expected rewards)
     first_flight: str = "greedy"  # Algorithm 1 flies the (untrained) greedy policy; or "random-safe"
@@ -190,7 +193,8 @@ def _limit_ranges():
     map_dqn = {**dqn, "local_size": side, "global_scaling": side, "conv_layers": (0, L.MAX_LAYERS),
                "conv_kernels": (1, L.MAX_HIDDEN), "conv_kernel_size": side}
     model = {"sim_episodes": it, "sim_min_episodes": it, "sim_max_episodes": it, "sim_sync_steps": it,
-             "sim_parallel": (1, L.MAX_BATCH), "plan_samples": rep,
+             "sim_parallel": (1, L.MAX_BATCH), "sim_batch_size": (1, L.MAX_BATCH), "sim_updates_per_step": it,
+             "plan_samples": rep,
              "explore_uncertainty_m": (0, L.MAX_CITY_EXTENT_M), "explore_channel_db": (0, L.MAX_ABS_DB),
              "replan_every": (1, L.MAX_BATTERY_STEPS), "in_flight_grid_m": (L.MIN_LENGTH_M, L.MAX_CITY_EXTENT_M),
              "in_flight_model_error_db": (0, L.MAX_SIGMA_DB), "in_flight_tempering": (1, L.MAX_ITERATIONS)}

@@ -44,9 +44,12 @@ class ModelAidedDQN(DQNMethod):
     explore_plan = delegated("explore_plan")
 
     def __init__(self, ctx: RunContext):
-        # Its TD targets use model.gamma (0.999), not dqn.gamma: the DP optimum it trains towards is undiscounted.
+        # Its TD targets use model.gamma (0.999), not dqn.gamma: the DP optimum it trains towards is undiscounted;
+        # its gradient steps (all simulated) the model's batch size and steps per joint step.
+        m = ctx.cfg.model
         super().__init__(ctx, ObsEncoder(ctx.world, ctx.cfg.obs_encoding),
-                         replace(ctx.cfg.dqn, gamma=ctx.cfg.model.gamma))
+                         replace(ctx.cfg.dqn, gamma=m.gamma, batch_size=m.sim_batch_size,
+                                 updates_per_step=m.sim_updates_per_step))
         self.world_model = WorldModel(ctx)
         self.info: dict = {}
         self.sim_buffer = ReplayBuffer(ctx.cfg.dqn.buffer_size, OBS_DIM)

@@ -123,6 +123,9 @@ class LearnedChannel:
     sigma_los: float
     sigma_nlos: float
     info: dict = field(default_factory=dict)
+    # ``table`` results, shared by copies (``dataclasses.replace``: same net): a fit is tabulated by the
+    # localizer in every round and by the posterior draws, 20,000 network rows each time
+    tables: dict = field(default_factory=dict, repr=False, compare=False)
 
     def _features(self, distance, elevation, los) -> np.ndarray:
         d = np.asarray(distance, dtype=float)
@@ -163,7 +166,17 @@ class LearnedChannel:
                    float(d["sigma_los"]), float(d["sigma_nlos"]), dict(d.get("info", {})))
 
     def table(self, height: float, max_ground: float, step: float = 0.05) -> GainTable:
-        """Tabulate both classes for a fixed height difference on ground distances [0, max_ground]."""
+        """Tabulate both classes for a fixed height difference on ground distances [0, max_ground] (cached)."""
+        key = (float(height), float(max_ground), float(step), id(self.net), self.target_mean, self.target_scale,
+               tuple(np.asarray(self.feature_mean, float)), tuple(np.asarray(self.feature_scale, float)))
+        if key not in self.tables:
+            table = self._table(height, max_ground, step)
+            for a in (table.values, table.log_distance):
+                a.setflags(write=False)  # shared: nobody may edit it in place
+            self.tables[key] = table
+        return self.tables[key]
+
+    def _table(self, height: float, max_ground: float, step: float) -> GainTable:
         n = int(math.ceil(max_ground / step)) + 2
         ground = np.arange(n) * step
         uav = np.column_stack([ground, np.zeros(n), np.full(n, float(height))])
