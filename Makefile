@@ -6,7 +6,7 @@ STAMP   := $(VENV)/.installed
 TORCH   := torch==2.13.0
 TEST_WORKERS ?= 2
 
-.PHONY: setup llvm demo test mutation-sample bench bench-learn bench-agents bench-map bench-sweep bench-suite bench-generalize bench-in-flight bench-fleet bench-raytraced study-raytraced bench-all clean
+.PHONY: setup llvm demo test mutation-sample bench bench-learn bench-agents bench-map bench-sweep bench-suite bench-generalize bench-in-flight bench-fleet bench-speed bench-scale bench-ray bench-raytraced study-raytraced bench-all clean
 
 setup: $(STAMP)
 
@@ -77,6 +77,15 @@ bench-fleet: setup     # fleets: yardstick (exact vs best known vs bound), fleet
 	$(BIN)/skyharvest scenarios --n 10 --seed 51 --uavs 3 --out results/suite-s51u3 --force
 	$(BIN)/python benchmarks/bench_fleet.py --parts yardstick,planning,dqn,iql,timing
 	$(BIN)/python benchmarks/bench_fleet.py --parts suite --suite results/suite-s51u3
+
+bench-speed: setup     # the speed targets: paper, paper-fine and a 3,111-cell lattice, each command alone, medians of 3 (~15 min)
+	$(BIN)/python benchmarks/bench_speed.py
+
+bench-scale: setup     # where time and memory go, per phase, for every method at 221 / 1,271 / 3,111 cells and 6 / 10 / 20 nodes (~20 min)
+	$(BIN)/python benchmarks/bench_scale.py
+
+bench-ray: setup       # reproduce --quick and a small generalization run on a local two-node Ray cluster vs the local backend (~12 min)
+	$(BIN)/python benchmarks/ray_cluster.py --job reproduce --quick --job generalization --n 4 --seeds 1 --gen-args "--dqn-scenarios 0"
 
 bench-in-flight: setup  # what the real flights collect: in-flight replanning vs today's methods; paper, ray-traced, a 30-scenario suite (~1 h)
 	$(BIN)/skyharvest scenarios --n 30 --seed 31 --out results/suite-s31 --force

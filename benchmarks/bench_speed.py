@@ -61,12 +61,32 @@ def steal_s() -> float | None:
         return None
 
 
-def run_case(name: str, repeats: int, seed: int) -> dict:
+CALIBRATION = """
+import time, numpy as np
+t = time.perf_counter()
+a = np.random.default_rng(0).random((120, 120))
+for _ in range(400):
+    a = np.tanh(a @ a.T / 120.0)
+x = 0
+for i in range(2_000_000):
+    x += i % 7
+print(time.perf_counter() - t)
+"""
+
+
+def calibration_s() -> float:
+    """Seconds of a fixed single-threaded workload (numpy and pure Python) in a fresh process, just before a
+    timed run: the machine's speed at that moment, so that a run's spread can be told from the host's."""
+    return float(harness.run_python(CALIBRATION, check=True).stdout.strip())
+
+
+def run_case(name: str, repeats: int, seed: int, calibrate: bool = False) -> dict:
     args, target, what = CASES[name]
     extra = {"train": ["--seed", str(seed), "--quiet", "--json"], "oracle": ["--json"]}.get(args[0], [])
     cmd = [sys.executable, "-c", *args[1:]] if args[0] == "python" else [CLI, *args, *extra]
     runs = []
     for r in range(repeats):
+        cal = calibration_s() if calibrate else None
         s0 = steal_s()
         run = harness.run_fresh(cmd, timeout=3600)
         s1 = steal_s()
@@ -76,6 +96,7 @@ def run_case(name: str, repeats: int, seed: int) -> dict:
         rec = run.record()
         rec["in_process_s"] = out.get("seconds")
         rec["steal_s"] = None if s0 is None or s1 is None else s1 - s0
+        rec["calibration_s"] = cal
         if args[0] == "train":
             rec["real_episodes_to_95"] = out.get("real_episodes_to_95")
             rec["final_score"] = out["curve"][-1]["score"]
@@ -97,12 +118,13 @@ def main(argv=None) -> int:
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--only", nargs="+", choices=sorted(CASES), help="these cases only")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--calibrate", action="store_true", help="time a fixed workload before every run")
     p.add_argument("--out", default=str(harness.RESULTS / "speed.json"))
     args = p.parse_args(argv)
     result = {**harness.header("speed", argv), "cases": {}}
     for name in args.only or CASES:
         print(name, flush=True)
-        result["cases"][name] = run_case(name, args.repeats, args.seed)
+        result["cases"][name] = run_case(name, args.repeats, args.seed, args.calibrate)
         harness.write_json(args.out, result, overwrite=True)
     for name, c in result["cases"].items():
         inner = c["median_in_process_s"]

@@ -1,3 +1,11 @@
+import os
+
+# Under pytest-xdist each worker is one process per core: numba's parallel kernels then run on one thread
+# each, else two workers run four threads on two cores and every parallel loop's barrier waits for a
+# descheduled thread (the numbers do not depend on the thread count). Set before numba is imported.
+if os.environ.get("PYTEST_XDIST_WORKER"):
+    os.environ.setdefault("NUMBA_NUM_THREADS", "1")
+
 import json
 from importlib import resources
 from pathlib import Path
