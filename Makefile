@@ -78,10 +78,10 @@ bench-fleet: setup     # fleets: yardstick (exact vs best known vs bound), fleet
 	$(BIN)/python benchmarks/bench_fleet.py --parts yardstick,planning,dqn,iql,timing
 	$(BIN)/python benchmarks/bench_fleet.py --parts suite --suite results/suite-s51u3
 
-bench-speed: setup     # the speed targets: paper, paper-fine and a 3,111-cell lattice, each command alone, medians of 3 (~15 min)
+bench-speed: setup     # the speed targets: paper, paper-fine and a 3,111-cell lattice, each command alone, medians of 3 (~25 min)
 	$(BIN)/python benchmarks/bench_speed.py
 
-bench-scale: setup     # where time and memory go, per phase, for every method at 221 / 1,271 / 3,111 cells and 6 / 10 / 20 nodes (~20 min)
+bench-scale: setup     # where time and memory go, per phase, for every method at 221 / 1,271 / 3,111 cells and 6 / 10 / 20 nodes (~12 min)
 	$(BIN)/python benchmarks/bench_scale.py
 
 bench-ray: setup       # reproduce --quick and a small generalization run on a local two-node Ray cluster vs the local backend (~12 min)
