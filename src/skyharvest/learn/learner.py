@@ -146,7 +146,6 @@ class WorldLearner:
         self.labelled: list[int] = []  # unknown nodes the channel was last fitted on (joint learning)
         self.info: dict = {}
         self._grid_los = None  # the scan grid's LoS to measured points, kept across updates (a cache)
-        self._table, self._table_for = None, None  # the tabulated channel of the fit it was made from (a cache)
 
     @property
     def estimates(self) -> np.ndarray | None:
@@ -252,18 +251,17 @@ class WorldLearner:
                                    uav_map=True, rates="interpolated", base=base)
 
     def _tabulated(self):
-        """The learned channel as a table (cached per fit): what posterior draws read their gains from."""
+        """The learned channel as a table (``LearnedChannel.table`` caches it per fit): what posterior draws
+        read their gains from."""
         import math
 
         from .priors import TabulatedChannel
 
-        if self._table_for is not self.channel:
-            sc = self.scenario
-            lx, ly = sc.city.size
-            table = self.channel.table(sc.uav.altitude - sc.node_height, math.hypot(lx, ly) + 1.0,
-                                       self.config.localize.table_step)
-            self._table, self._table_for = TabulatedChannel(self.channel, table), self.channel
-        return self._table
+        sc = self.scenario
+        lx, ly = sc.city.size
+        return TabulatedChannel(self.channel, self.channel.table(sc.uav.altitude - sc.node_height,
+                                                                 math.hypot(lx, ly) + 1.0,
+                                                                 self.config.localize.table_step))
 
     def expected_world(self, rng: np.random.Generator, samples: int, world=None):
         """The most likely world with its step data averaged over it and ``samples`` posterior draws.
