@@ -15,7 +15,7 @@ from __future__ import annotations
 import sys
 
 _done = False
-_RAW: dict = {}  # optimizer class -> its raw step (``_raw_step``)
+_RAW: dict = {}  # an optimizer class's step function -> its raw step (``_raw_step``)
 
 
 def _marked(f):
@@ -53,23 +53,24 @@ def _hooked(optimizer) -> bool:
                 or module._global_optimizer_pre_hooks or module._global_optimizer_post_hooks)
 
 
-def _raw_step(cls):
-    """The step under the hook wrapper and the grad-mode wrapper with the graph breaks, or None (cached per class)."""
-    if cls not in _RAW:
-        fn, raw = cls.step, None
+def _raw_step(step_fn):
+    """The step under the hook wrapper and the grad-mode wrapper with the graph breaks, or None; cached per
+    step function (a class whose ``step`` is replaced, e.g. by a test's spy, is looked at again)."""
+    if step_fn not in _RAW:
+        fn, raw = step_fn, None
         while fn is not None and raw is None:
             code = getattr(fn, "__code__", None)
             if code is not None and "graph_break" in code.co_names:
                 raw = getattr(fn, "__wrapped__", None)
             fn = getattr(fn, "__wrapped__", None)
-        _RAW[cls] = raw
-    return _RAW[cls]
+        _RAW[step_fn] = raw
+    return _RAW[step_fn]
 
 
 def step(optimizer, closure=None):
     """``optimizer.step(closure)`` without the compiler's import (see the module docstring)."""
     eager_optimizers()
-    raw = _raw_step(type(optimizer))
+    raw = _raw_step(type(optimizer).step)
     if raw is None or "torch._dynamo" in sys.modules or _hooked(optimizer):
         return optimizer.step(closure) if closure is not None else optimizer.step()
     import torch
